@@ -1,0 +1,107 @@
+"""Solver configuration with validated, documented defaults (SI units)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from .errors import check_positive
+from .kernels import density_kernel
+from .prototype import lattice_neighbor_count
+
+#: Default ratio support_radius / spacing per dimension. 2.0 in 3D (33 lattice neighbours,
+#: the common "4 particle radii"); 2.5 in 2D, since 2.0 would leave only 9.
+DEFAULT_SUPPORT_RATIO = {2: 2.5, 3: 2.0}
+
+#: Fewer lattice neighbours than this (self included) is rejected: SPH sums get too noisy.
+MIN_LATTICE_NEIGHBORS = 10
+
+
+@dataclasses.dataclass(frozen=True)
+class SPHConfig:
+    """Parameters of the PCISPH solver.
+
+    Attributes:
+        dim: 2 or 3.
+        spacing: initial particle spacing in m (> 0).
+        support_radius: kernel support ``h`` in m; ``None`` gives
+            ``DEFAULT_SUPPORT_RATIO[dim] * spacing``.
+        rest_density: ``rho0`` in kg/m^3 (kg/m^2 in 2D).
+        viscosity: kinematic viscosity ``nu`` in m^2/s used with the viscosity-kernel
+            Laplacian, ``a_i = nu sum_j (m_j / rho_j) (v_j - v_i) lap W_ij``
+            (Müller et al. 2003 with ``mu = rho nu``).
+        gravity: acceleration vector in m/s^2 (length ``dim``; y is up).
+        dt: time step in s (paper: 0.002).
+        pressure_iterations: fixed PCISPH iterations (paper: 3); the minimum in tolerance mode.
+        pressure_tolerance: ``None`` for the fixed mode; a float ``eta`` selects the
+            tolerance mode: iterate until the mean density error is below ``eta``
+            (e.g. 0.01 = 1 %), at least ``pressure_iterations``, at most
+            ``max_pressure_iterations``. This mode reads the error on the host every
+            ``convergence_check_every`` iterations (one synchronisation each).
+        max_pressure_iterations: iteration cap of the tolerance mode.
+        convergence_check_every: iterations between convergence checks.
+        divergence_density_error: a maximum density error above this (fraction of rho0)
+            is reported as divergence.
+        neighbor_backend: name of the neighbour-search backend (``"torch"`` is always there).
+        density_kernel: ``"spiky"`` (default) or ``"poly6"`` (the paper's literal choice);
+            see :data:`torchsph.kernels.DENSITY_KERNELS` for the measured reason.
+        pressure_gradient_correction: scale the pressure acceleration by the inverse of
+            the prototype lattice's gradient moment (:mod:`torchsph.pcisph`), so that
+            pressures come out physical; ``False`` gives the uncorrected SPH gradient.
+    """
+
+    dim: int = 3
+    spacing: float = 0.05
+    support_radius: float | None = None
+    rest_density: float = 1000.0
+    viscosity: float = 0.01
+    gravity: tuple[float, ...] | None = None
+    dt: float = 0.002
+    pressure_iterations: int = 3
+    pressure_tolerance: float | None = None
+    max_pressure_iterations: int = 50
+    convergence_check_every: int = 1
+    divergence_density_error: float = 0.5
+    neighbor_backend: str = "torch"
+    density_kernel: str = "spiky"
+    pressure_gradient_correction: bool = True
+
+    def __post_init__(self) -> None:
+        if self.dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3, got {self.dim!r}")
+        check_positive("spacing", self.spacing)
+        check_positive("dt", self.dt)
+        check_positive("rest_density", self.rest_density)
+        check_positive("viscosity", self.viscosity, allow_zero=True)
+        check_positive("divergence_density_error", self.divergence_density_error)
+        density_kernel(self.density_kernel)  # raises for unknown names
+        if self.support_radius is None:
+            object.__setattr__(self, "support_radius", DEFAULT_SUPPORT_RATIO[self.dim] * self.spacing)
+        check_positive("support_radius", self.support_radius)
+        n = lattice_neighbor_count(self.spacing, self.support_radius, self.dim)
+        if n < MIN_LATTICE_NEIGHBORS:
+            raise ValueError(
+                f"support_radius={self.support_radius} with spacing={self.spacing} leaves {n} neighbours "
+                f"per particle (self included) in {self.dim}D; need at least {MIN_LATTICE_NEIGHBORS}: "
+                f"use support_radius >= {DEFAULT_SUPPORT_RATIO[self.dim] * self.spacing:g}"
+            )
+        if self.gravity is None:
+            object.__setattr__(self, "gravity", (0.0, -9.81) if self.dim == 2 else (0.0, -9.81, 0.0))
+        g = tuple(float(v) for v in self.gravity)
+        if len(g) != self.dim or not all(math.isfinite(v) for v in g):
+            raise ValueError(f"gravity must be {self.dim} finite numbers, got {self.gravity!r}")
+        object.__setattr__(self, "gravity", g)
+        if not isinstance(self.pressure_iterations, int) or self.pressure_iterations < 1:
+            raise ValueError(f"pressure_iterations must be an integer >= 1, got {self.pressure_iterations!r}")
+        if self.pressure_tolerance is not None:
+            check_positive("pressure_tolerance", self.pressure_tolerance)
+        if self.max_pressure_iterations < self.pressure_iterations:
+            raise ValueError(
+                f"max_pressure_iterations must be >= pressure_iterations ({self.pressure_iterations}), "
+                f"got {self.max_pressure_iterations!r}"
+            )
+        if self.convergence_check_every < 1:
+            raise ValueError(f"convergence_check_every must be >= 1, got {self.convergence_check_every!r}")
+
+    def replace(self, **changes) -> SPHConfig:
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,370 @@
+"""The :class:`Simulator`: PCISPH blocks composed into one step, and a checked driver.
+
+``Simulator.forward(state)`` is one step and is free of host synchronisation in the
+fixed-iteration mode: it returns the new state and :class:`StepDiagnostics` whose fields
+are all tensors. :meth:`Simulator.run` is the driver that does synchronise, once every
+``check_every`` steps, to grow neighbour capacities on overflow (the steps since the
+last check are recomputed, so no neighbour is ever dropped) and to raise
+:class:`~torchsph.errors.SimulationDiverged` with the step and quantity at fault.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import torch
+from torch import nn
+
+from .config import SPHConfig
+from .context import StepContext
+from .density import SPHDensity
+from .errors import DIVERGENCE_ADVICE, NeighborOverflow, SimulationDiverged
+from .forces import Gravity, Viscosity
+from .integrate import SymplecticEuler
+from .neighbors import NeighborSearch, NeighborTable
+from .pairs import pair_geometry
+from .pcisph import PCISPHPressure, lattice_gradient_moment, pcisph_delta
+from .prototype import prototype_mass
+from .state import BoundaryParticles, ParticleState
+
+
+@dataclasses.dataclass(frozen=True)
+class StepDiagnostics:
+    """Per-step diagnostics, every field a 0-dim tensor on the simulation device.
+
+    Attributes:
+        density_error_mean, density_error_max: compression of the last PCISPH
+            prediction, fraction of ``rho0``.
+        pressure_iterations: iterations used.
+        cfl: ``max |v| dt / h`` after the step.
+        max_speed: ``max |v|`` in m/s after the step.
+        kinetic_energy: ``sum m |v|^2 / 2`` in J (J/m in 2D).
+        particles_outside: active particles outside the domain box.
+        nonfinite: any non-finite position or velocity.
+        neighbor_overflow: a neighbour table was too small (the step is invalid).
+        fluid_neighbors_max, fluid_candidates_max, boundary_neighbors_max,
+        boundary_candidates_max: what the tables needed (used to grow them).
+        density: ``(N,)`` per-particle density at the step start (kg/m^dim); not
+            included in :meth:`to_dict` / :meth:`stack`.
+        pressure: ``(N,)`` per-particle PCISPH pressure of the step.
+    """
+
+    density_error_mean: torch.Tensor
+    density_error_max: torch.Tensor
+    pressure_iterations: torch.Tensor
+    cfl: torch.Tensor
+    max_speed: torch.Tensor
+    kinetic_energy: torch.Tensor
+    particles_outside: torch.Tensor
+    nonfinite: torch.Tensor
+    neighbor_overflow: torch.Tensor
+    fluid_neighbors_max: torch.Tensor
+    fluid_candidates_max: torch.Tensor
+    boundary_neighbors_max: torch.Tensor
+    boundary_candidates_max: torch.Tensor
+    density: torch.Tensor | None = None
+    pressure: torch.Tensor | None = None
+
+    @staticmethod
+    def scalar_fields() -> list[str]:
+        return [f.name for f in dataclasses.fields(StepDiagnostics) if f.name not in ("density", "pressure")]
+
+    def to_dict(self) -> dict[str, float]:
+        """Host copy as Python numbers (synchronises)."""
+        return {name: getattr(self, name).item() for name in self.scalar_fields()}
+
+    @staticmethod
+    def stack(items: list[StepDiagnostics]) -> dict[str, torch.Tensor]:
+        """Stack a list into ``{name: (len,) tensor}`` (one transfer for many steps)."""
+        return {name: torch.stack([getattr(d, name) for d in items]) for name in StepDiagnostics.scalar_fields()}
+
+
+class StageTimer:
+    """Optional per-stage wall-clock timer; synchronises the device at each mark.
+
+    Only for benchmarks: passing it to a step adds synchronisation.
+    """
+
+    def __init__(self, device: torch.device | str = "cpu"):
+        self.device = torch.device(device)
+        self.totals: dict[str, float] = {}
+        self._t = None
+
+    def _sync(self):
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    def start(self):
+        self._sync()
+        self._t = time.perf_counter()
+
+    def mark(self, name: str):
+        self._sync()
+        now = time.perf_counter()
+        self.totals[name] = self.totals.get(name, 0.0) + now - self._t
+        self._t = now
+
+
+class Simulator(nn.Module):
+    """PCISPH simulator of DESIGN §1, composed of ``nn.Module`` blocks.
+
+    Blocks: ``density`` (:class:`SPHDensity`), ``forces`` (a ``ModuleList`` of
+    non-pressure accelerations, gravity and viscosity first, then ``extra_forces``),
+    ``pressure`` (:class:`PCISPHPressure`), ``integrator`` (:class:`SymplecticEuler`).
+
+    Args:
+        config: :class:`SPHConfig`.
+        boundary: static boundary particles, or ``None``.
+        domain: ``(lo, hi)`` corners of the box particles must stay in (length ``dim``
+            each); ``None`` disables the check.
+        extra_forces: further force blocks ``f(ctx) -> (N, dim)`` acceleration.
+        mass: reference particle mass for PCISPH's ``delta``; default: the
+            prototype mass of ``config`` (what :mod:`torchsph.scenes` assigns).
+    """
+
+    def __init__(
+        self,
+        config: SPHConfig,
+        boundary: BoundaryParticles | None = None,
+        domain=None,
+        extra_forces: list[nn.Module] | None = None,
+        mass: float | None = None,
+    ):
+        super().__init__()
+        self.config = config
+        h, dim = config.support_radius, config.dim
+        if mass is None:
+            mass = prototype_mass(config.spacing, h, dim, config.rest_density, config.density_kernel)
+        self.reference_mass = mass
+        self.density = SPHDensity(h, dim, config.density_kernel)
+        self.forces = nn.ModuleList(
+            [Gravity(config.gravity), Viscosity(config.viscosity, h, dim)] + list(extra_forces or [])
+        )
+        alpha = 1.0
+        if config.pressure_gradient_correction:
+            alpha = 1.0 / lattice_gradient_moment(config.spacing, h, dim, mass, config.rest_density)
+        delta = pcisph_delta(config.spacing, h, dim, mass, config.rest_density, config.dt, alpha)
+        self.pressure = PCISPHPressure(
+            self.density,
+            delta,
+            alpha=alpha,
+            iterations=config.pressure_iterations,
+            tolerance=config.pressure_tolerance,
+            max_iterations=config.max_pressure_iterations,
+            check_every=config.convergence_check_every,
+        )
+        self.integrator = SymplecticEuler(config.dt)
+        self.fluid_search = NeighborSearch(h, backend=config.neighbor_backend)
+        self.boundary_search = NeighborSearch(h, backend=config.neighbor_backend)
+        self.has_boundary = boundary is not None and boundary.num_particles > 0
+        if self.has_boundary:
+            if boundary.positions.shape[1] != dim:
+                raise ValueError(f"boundary positions must have {dim} columns, got {boundary.positions.shape[1]}")
+            self.register_buffer("boundary_positions", boundary.positions)
+            self.register_buffer("boundary_mass", boundary.mass)
+            self.register_buffer("boundary_batch", boundary.batch)
+        else:
+            self.boundary_positions = self.boundary_mass = self.boundary_batch = None
+        if domain is not None:
+            lo, hi = (torch.as_tensor(d, dtype=torch.float64) for d in domain)
+            if lo.shape != (dim,) or hi.shape != (dim,) or not bool((hi > lo).all()):
+                raise ValueError(f"domain must be (lo, hi) with {dim} values each and hi > lo, got {domain!r}")
+            self.register_buffer("domain_lo", lo)
+            self.register_buffer("domain_hi", hi)
+        else:
+            self.domain_lo = self.domain_hi = None
+
+    # ------------------------------------------------------------------ the step
+    def _tables(self, state: ParticleState) -> tuple[NeighborTable, NeighborTable | None]:
+        x = state.positions
+        batch = {} if state.batch is None else {"query_batch": state.batch, "source_batch": state.batch}
+        fluid = self.fluid_search(x, x, query_active=state.active, source_active=state.active, **batch)
+        solid = None
+        if self.has_boundary:
+            bb = {} if state.batch is None else {"query_batch": state.batch, "source_batch": self.boundary_batch}
+            solid = self.boundary_search(x, self.boundary_positions.to(x.dtype), query_active=state.active, **bb)
+        return fluid, solid
+
+    def forward(self, state: ParticleState, timer: StageTimer | None = None) -> tuple[ParticleState, StepDiagnostics]:
+        """Advance ``state`` by one ``dt``; returns ``(new_state, diagnostics)``."""
+        cfg = self.config
+        h = cfg.support_radius
+        x = state.positions
+        if timer is not None:
+            timer.start()
+        fluid, solid = self._tables(state)
+        if timer is not None:
+            timer.mark("neighbors")
+        bpos = None if solid is None else self.boundary_positions.to(x.dtype)
+        bmass = None if solid is None else self.boundary_mass.to(x.dtype)
+        rho = self.density(x, state.masses, fluid, bpos, bmass, solid)
+        rho = torch.where(state.active, rho, torch.full_like(rho, cfg.rest_density))
+        ctx = StepContext(
+            state=state,
+            fluid_pairs=pair_geometry(x, x, fluid, h),
+            boundary_pairs=None if solid is None else pair_geometry(x, bpos, solid, h),
+            boundary_positions=bpos,
+            boundary_mass=bmass,
+            density=rho,
+            rest_density=cfg.rest_density,
+            dt=cfg.dt,
+        )
+        if timer is not None:
+            timer.mark("density")
+        acc_np = sum(force(ctx) for force in self.forces)
+        if timer is not None:
+            timer.mark("forces")
+        pres = self.pressure(ctx, acc_np)
+        if timer is not None:
+            timer.mark("pressure")
+        new = self.integrator(state, acc_np + pres.acceleration)
+        diag = self._diagnostics(new, pres, fluid, solid, rho)
+        if timer is not None:
+            timer.mark("integrate")
+        return new, diag
+
+    def _diagnostics(self, st, pres, fluid: NeighborTable, solid: NeighborTable | None, rho) -> StepDiagnostics:
+        cfg = self.config
+        active = st.active
+        v = st.velocities
+        speed = torch.where(active, v.norm(dim=1), torch.zeros_like(st.masses))
+        max_speed = speed.max() if speed.numel() else speed.new_zeros(())
+        ke = 0.5 * (st.masses * speed * speed).sum()
+        finite = torch.isfinite(st.positions).all(1) & torch.isfinite(v).all(1)
+        nonfinite = (~finite & active).any()
+        if self.domain_lo is not None:
+            lo, hi = self.domain_lo.to(st.positions.dtype), self.domain_hi.to(st.positions.dtype)
+            out = ((st.positions < lo) | (st.positions > hi) | ~torch.isfinite(st.positions)).any(1) & active
+            outside = out.sum()
+        else:
+            outside = torch.zeros((), dtype=torch.int64, device=v.device)
+        zero = torch.zeros((), dtype=torch.int64, device=v.device)
+        overflow = fluid.overflow if solid is None else fluid.overflow | solid.overflow
+        return StepDiagnostics(
+            density_error_mean=pres.density_error_mean.detach(),
+            density_error_max=pres.density_error_max.detach(),
+            pressure_iterations=pres.iterations,
+            cfl=(max_speed * cfg.dt / cfg.support_radius).detach(),
+            max_speed=max_speed.detach(),
+            kinetic_energy=ke.detach(),
+            particles_outside=outside,
+            nonfinite=nonfinite,
+            neighbor_overflow=overflow,
+            fluid_neighbors_max=fluid.max_count(),
+            fluid_candidates_max=fluid.max_candidates,
+            boundary_neighbors_max=zero if solid is None else solid.max_count(),
+            boundary_candidates_max=zero if solid is None else solid.max_candidates,
+            density=rho,
+            pressure=pres.pressure,
+        )
+
+    # ------------------------------------------------------------------ driver
+    def validate_state(self, state: ParticleState) -> None:
+        """Check ``state`` before a run (synchronises); raises ``ValueError`` naming the field."""
+        cfg = self.config
+        if state.dim != cfg.dim:
+            raise ValueError(f"state has dim {state.dim} but config.dim is {cfg.dim}")
+        for name in ("positions", "velocities", "masses"):
+            t = getattr(state, name)
+            if not t.is_floating_point():
+                raise ValueError(f"{name} must be floating point, got {t.dtype}")
+            bad = ~torch.isfinite(t)
+            if bad.any():
+                idx = torch.nonzero(bad.reshape(t.shape[0], -1).any(1)).flatten()[:5].tolist()
+                raise ValueError(f"{name} contains NaN or Inf (particles {idx}{'...' if bad.sum() > 5 else ''})")
+        if (state.masses[state.active] <= 0).any():
+            raise ValueError("masses must be > 0 for every active particle")
+        if self.domain_lo is not None:
+            lo, hi = self.domain_lo.to(state.positions.dtype), self.domain_hi.to(state.positions.dtype)
+            out = ((state.positions < lo) | (state.positions > hi)).any(1) & state.active
+            if out.any():
+                idx = torch.nonzero(out).flatten()[:5].tolist()
+                raise ValueError(
+                    f"{int(out.sum())} particles start outside the domain {lo.tolist()}..{hi.tolist()} (e.g. {idx})"
+                )
+
+    def fit_capacities(self, state: ParticleState, headroom: float = 1.5) -> None:
+        """Size the neighbour tables for ``state`` (synchronises; call outside the step)."""
+        while True:
+            fluid, solid = self._tables(state)
+            needs = {
+                "fluid_neighbors_max": fluid.max_count(),
+                "fluid_candidates_max": fluid.max_candidates,
+                "boundary_neighbors_max": fluid.max_count().new_zeros(()) if solid is None else solid.max_count(),
+                "boundary_candidates_max": fluid.max_count().new_zeros(()) if solid is None else solid.max_candidates,
+            }
+            overflow = bool(fluid.overflow) or (solid is not None and bool(solid.overflow))
+            self._grow(needs, overflow, headroom)
+            if not overflow:
+                return
+
+    def _grow(self, needs: dict[str, torch.Tensor], overflow: bool, headroom: float = 1.5) -> None:
+        changed = self.fluid_search.fit_needs(
+            int(needs["fluid_neighbors_max"].max()), int(needs["fluid_candidates_max"].max()), headroom
+        )
+        if self.has_boundary:
+            changed |= self.boundary_search.fit_needs(
+                int(needs["boundary_neighbors_max"].max()), int(needs["boundary_candidates_max"].max()), headroom
+            )
+        if overflow and not changed:
+            raise NeighborOverflow(
+                "neighbour search overflowed without needing more slots: the particle cloud spans more than "
+                "2**62 grid cells or holds non-finite positions"
+            )
+
+    def check_divergence(self, stacked: dict[str, torch.Tensor], first_step: int) -> None:
+        """Raise :class:`SimulationDiverged` for the first bad step in ``stacked`` diagnostics."""
+        cfg = self.config
+        tests = [
+            ("nonfinite", stacked["nonfinite"].bool(), "positions or velocities became NaN/Inf"),
+            ("density_error_max", stacked["density_error_max"] > cfg.divergence_density_error, ""),
+            ("cfl", stacked["cfl"] > 1.0, "particles move more than a support radius per step"),
+        ]
+        worst = None
+        for name, bad, _ in tests:
+            bad = bad | ~torch.isfinite(stacked[name].to(torch.float64)) if name != "nonfinite" else bad
+            if bad.any():
+                i = int(torch.nonzero(bad).flatten()[0])
+                if worst is None or i < worst[0]:
+                    worst = (i, name)
+        if worst is not None:
+            i, name = worst
+            raise SimulationDiverged(first_step + i, name, float(stacked[name][i]), DIVERGENCE_ADVICE)
+
+    def run(
+        self,
+        state: ParticleState,
+        steps: int,
+        check_every: int = 10,
+        callback: Callable[[int, ParticleState, dict[str, torch.Tensor]], None] | None = None,
+    ) -> ParticleState:
+        """Advance ``steps`` steps with checks every ``check_every`` steps.
+
+        ``callback(step, state, stacked_diagnostics)`` is called after each checked
+        chunk with the number of steps done so far. Raises :class:`SimulationDiverged`.
+        """
+        if steps < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        if check_every < 1:
+            raise ValueError(f"check_every must be >= 1, got {check_every}")
+        self.validate_state(state)
+        self.fit_capacities(state)
+        done = 0
+        while done < steps:
+            n = min(check_every, steps - done)
+            start_state, diags = state, []
+            for _ in range(n):
+                state, d = self(state)
+                diags.append(d)
+            stacked = StepDiagnostics.stack(diags)
+            if bool(stacked["neighbor_overflow"].any()):
+                self._grow(stacked, overflow=True)
+                state = start_state
+                continue
+            self.check_divergence(stacked, done)
+            done += n
+            if callback is not None:
+                callback(done, state, stacked)
+        return state

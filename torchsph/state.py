@@ -1,0 +1,139 @@
+"""Particle state: plain tensors in small immutable dataclasses.
+
+Shapes use ``N`` for the number of (preallocated) fluid particles, ``B`` for the number
+of boundary particles and ``dim`` for the spatial dimension (2 or 3). Units are SI.
+Devices and dtypes follow the tensors; nothing here holds global state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from enum import IntEnum
+
+import torch
+
+
+class ParticleType(IntEnum):
+    """torchsph's own particle-type ids (dataset writers map them to GNS/LagrangeBench ids)."""
+
+    FLUID = 0
+    BOUNDARY = 1
+    MOVING_BOUNDARY = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class ParticleState:
+    """Dynamic (fluid) particles.
+
+    Attributes:
+        positions: ``(N, dim)`` float, m.
+        velocities: ``(N, dim)`` float, m/s.
+        masses: ``(N,)`` float, kg (per unit depth in 2D: kg/m).
+        particle_type: ``(N,)`` int64, :class:`ParticleType` ids.
+        active: ``(N,)`` bool; inactive particles are preallocated slots (emitters)
+            that take part in nothing.
+        batch: optional ``(N,)`` int64 scene index; particles of different scenes never
+            interact. ``None`` means a single scene.
+    """
+
+    positions: torch.Tensor
+    velocities: torch.Tensor
+    masses: torch.Tensor
+    particle_type: torch.Tensor
+    active: torch.Tensor
+    batch: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        x = self.positions
+        if x.dim() != 2 or x.shape[1] not in (2, 3):
+            raise ValueError(f"positions must have shape (N, 2) or (N, 3), got {tuple(x.shape)}")
+        n = x.shape[0]
+        expected = {
+            "velocities": (self.velocities, (n, x.shape[1])),
+            "masses": (self.masses, (n,)),
+            "particle_type": (self.particle_type, (n,)),
+            "active": (self.active, (n,)),
+        }
+        if self.batch is not None:
+            expected["batch"] = (self.batch, (n,))
+        for name, (t, shape) in expected.items():
+            if tuple(t.shape) != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+            if t.device != x.device:
+                raise ValueError(f"{name} is on {t.device} but positions are on {x.device}")
+        if self.active.dtype != torch.bool:
+            raise ValueError(f"active must be a bool tensor, got {self.active.dtype}")
+
+    @property
+    def num_particles(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def dim(self) -> int:
+        return self.positions.shape[1]
+
+    def replace(self, **changes: torch.Tensor) -> ParticleState:
+        return dataclasses.replace(self, **changes)
+
+    def to(self, device=None, dtype=None) -> ParticleState:
+        """Copy to ``device``; ``dtype`` converts the floating-point fields only."""
+
+        def move(t, floating):
+            if t is None:
+                return None
+            return t.to(device=device, dtype=dtype if floating else None)
+
+        return ParticleState(
+            positions=move(self.positions, True),
+            velocities=move(self.velocities, True),
+            masses=move(self.masses, True),
+            particle_type=move(self.particle_type, False),
+            active=move(self.active, False),
+            batch=move(self.batch, False),
+        )
+
+    @staticmethod
+    def from_positions(
+        positions: torch.Tensor,
+        mass: float | torch.Tensor,
+        velocities: torch.Tensor | None = None,
+        batch: torch.Tensor | None = None,
+    ) -> ParticleState:
+        """All-active fluid particles at ``positions`` with a common or per-particle mass."""
+        n = positions.shape[0]
+        masses = torch.as_tensor(mass, dtype=positions.dtype, device=positions.device).expand(n).clone()
+        return ParticleState(
+            positions=positions,
+            velocities=torch.zeros_like(positions) if velocities is None else velocities,
+            masses=masses,
+            particle_type=torch.full((n,), int(ParticleType.FLUID), dtype=torch.int64, device=positions.device),
+            active=torch.ones(n, dtype=torch.bool, device=positions.device),
+            batch=batch,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class BoundaryParticles:
+    """Static boundary particles (Akinci et al. 2012).
+
+    Attributes:
+        positions: ``(B, dim)`` float, m.
+        mass: ``(B,)`` float, the boundary "mass" ``Psi_b = rho0 * V_b`` in kg, with the
+            volume ``V_b = 1 / sum_b' W(x_b - x_b')`` from the boundary's own sampling.
+        batch: optional ``(B,)`` int64 scene index.
+    """
+
+    positions: torch.Tensor
+    mass: torch.Tensor
+    batch: torch.Tensor | None = None
+
+    @property
+    def num_particles(self) -> int:
+        return self.positions.shape[0]
+
+    def to(self, device=None, dtype=None) -> BoundaryParticles:
+        return BoundaryParticles(
+            positions=self.positions.to(device=device, dtype=dtype),
+            mass=self.mass.to(device=device, dtype=dtype),
+            batch=None if self.batch is None else self.batch.to(device=device),
+        )
