@@ -108,7 +108,7 @@ def test_density_kernel_energy_stability():
             dim=2, particles=(10, 20), spacing=0.02, density_kernel=kernel, pressure_iterations=10, dt=0.001
         )
         sim = sc.simulator()
-        last = []
-        sim.run(sc.state, 250, check_every=50, callback=lambda s, st, d: last.append(float(d["kinetic_energy"][-1])))
-        energies[kernel] = last[-1]
+        state = sim.run(sc.state, 250, check_every=50)
+        _, diag = sim(state)
+        energies[kernel] = float(diag.kinetic_energy)
     assert energies["spiky"] < 0.2 * energies["poly6"], energies

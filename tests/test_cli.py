@@ -1,0 +1,47 @@
+"""The command line: simulate, bench --json, info."""
+
+import json
+import subprocess
+import sys
+
+from torchsph.cli import main
+
+
+def test_simulate_writes_frames_and_summary(tmp_path):
+    rc = main(
+        ["simulate", "dam_break", "--dim", "2", "--particles", "6x8", "--steps", "20", "--frame-every", "10",
+         "--out", str(tmp_path), "--quiet"]
+    )  # fmt: skip
+    assert rc == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["particles"] == 48 and len(summary["history"]) == 2
+    frames = sorted((tmp_path / "frames").glob("*.npz"))
+    assert [f.name for f in frames] == ["frame_000010.npz", "frame_000020.npz"]
+
+
+def test_bench_json_has_the_promised_fields(capsys):
+    rc = main(["bench", "--scene", "dam_break", "--dim", "2", "--particles", "6x8", "--steps", "3", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in (
+        "particles", "steps", "steps_per_s", "density_error_mean", "pcisph_iterations_mean", "max_speed",
+        "particles_outside", "device", "threads", "neighbor_backend", "stage_time_s",
+    ):  # fmt: skip
+        assert key in out, key
+    assert out["particles"] == 48 and out["steps"] == 3
+    assert set(out["stage_time_s"]) == {"neighbors", "density", "forces", "pressure", "integrate"}
+
+
+def test_bad_cli_value_is_a_clear_error(capsys, tmp_path):
+    rc = main(["simulate", "dam_break", "--dim", "2", "--dt", "-1", "--steps", "1", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "dt must be finite and > 0" in capsys.readouterr().err
+
+
+def test_info_runs_as_module():
+    out = subprocess.run(
+        [sys.executable, "-m", "torchsph", "info", "--json"], capture_output=True, text=True, check=True
+    )
+    info = json.loads(out.stdout)
+    assert info["cuda_status"].startswith("unverified") or info["cuda_available"]
+    assert "torch" in info["neighbor_backends"]["available"]

@@ -1,0 +1,171 @@
+"""Simulator: differentiability, synchronisation-free step, devices, dtypes, diagnostics."""
+
+import pytest
+import torch
+from torch.func import functional_call
+from torch.utils._python_dispatch import TorchDispatchMode
+
+import torchsph
+from torchsph.scenes import hydrostatic_column
+
+
+def jittered_scene(dtype=torch.float64, seed=0):
+    sc = torchsph.dam_break(dim=2, particles=(5, 6), spacing=0.05, tank=(0.4, 0.5), dtype=dtype)
+    g = torch.Generator().manual_seed(seed)
+    x = sc.state.positions
+    # Compress a little (so pressures are active) and jitter (so nothing is symmetric).
+    x = 0.93 * x + 0.004 * (torch.rand(x.shape, generator=g, dtype=dtype) - 0.5) + 0.01
+    v = 0.3 * (torch.rand(x.shape, generator=g, dtype=dtype) - 0.5)
+    return sc, sc.state.replace(positions=x, velocities=v)
+
+
+def test_gradcheck_full_step_positions_velocities_viscosity():
+    sc, state = jittered_scene()
+    assert state.num_particles == 30
+    sim = sc.simulator()
+    sim.fit_capacities(state)
+    _, diag = sim(state)
+    assert float(diag.pressure.max()) > 0  # the pressure solve takes part
+
+    def step(x, v, nu):
+        st = state.replace(positions=x, velocities=v)
+        new, _ = functional_call(sim, {"forces.1.nu": nu}, (st,))
+        return new.positions, new.velocities
+
+    x = state.positions.clone().requires_grad_()
+    v = state.velocities.clone().requires_grad_()
+    nu = torch.tensor(0.05, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(step, (x, v, nu), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+class SyncDetector(TorchDispatchMode):
+    """Records ATen ops that copy a tensor value to the host (what .item()/bool() do)."""
+
+    SYNC_OPS = {"_local_scalar_dense", "is_nonzero", "equal", "nonzero", "item"}
+
+    def __init__(self):
+        super().__init__()
+        self.syncs = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        name = func.overloadpacket.__name__
+        if name in self.SYNC_OPS:
+            self.syncs.append(name)
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_fixed_iteration_step_has_no_host_synchronisation(dim):
+    sc = torchsph.dam_break(dim=dim, particles=(4,) * dim, spacing=0.05, tank=(0.4,) * dim)
+    sim = sc.simulator()
+    sim.fit_capacities(sc.state)
+    with SyncDetector() as det:
+        sim(sc.state)
+    assert det.syncs == []
+
+
+def test_tolerance_mode_synchronises_and_converges():
+    sc = hydrostatic_column(dim=2, particles=(8, 16), spacing=0.025, pressure_tolerance=0.001)
+    sim = sc.simulator()
+    state = sim.run(sc.state, 20, check_every=10)
+    with SyncDetector() as det:
+        _, diag = sim(state)
+    assert det.syncs  # documented: one check per convergence test
+    it = int(diag.pressure_iterations)
+    assert 3 <= it <= sc.config.max_pressure_iterations
+    assert float(diag.density_error_mean) < 0.001 or it == sc.config.max_pressure_iterations
+
+
+def test_float32_and_float64_agree():
+    runs = {}
+    for dtype in (torch.float32, torch.float64):
+        sc = torchsph.dam_break(dim=2, particles=(8, 10), spacing=0.05, tank=(1.0, 1.0), dtype=dtype)
+        runs[dtype] = sc.simulator().run(sc.state, 20, check_every=10).positions.double()
+    assert torch.allclose(runs[torch.float32], runs[torch.float64], atol=1e-4)
+
+
+def test_cpu_and_device_agree(device):
+    sc = torchsph.dam_break(dim=3, particles=(5, 6, 5), spacing=0.05, tank=(0.6, 0.5, 0.4), dtype=torch.float64)
+    ref = sc.simulator().run(sc.state, 10)
+    sc_dev = torchsph.dam_break(
+        dim=3, particles=(5, 6, 5), spacing=0.05, tank=(0.6, 0.5, 0.4), dtype=torch.float64, device=device
+    )
+    out = sc_dev.simulator().run(sc_dev.state, 10)
+    assert out.positions.device.type == torch.device(device).type
+    assert torch.allclose(out.positions.cpu(), ref.positions, atol=1e-9)
+
+
+def test_batched_scenes_step_independently():
+    a = torchsph.dam_break(dim=2, particles=(6, 8), spacing=0.05, tank=(0.8, 0.6), dtype=torch.float64)
+    alone = a.simulator().run(a.state, 15)
+    # Two copies of the scene in one batch, second shifted far away in space is not
+    # needed: the batch index alone must keep them apart.
+    n, nb = a.state.num_particles, a.boundary.num_particles
+    st = a.state
+    batch = torch.cat([torch.zeros(n, dtype=torch.int64), torch.ones(n, dtype=torch.int64)])
+    both = torchsph.ParticleState(
+        positions=torch.cat([st.positions, st.positions]),
+        velocities=torch.cat([st.velocities, st.velocities]),
+        masses=torch.cat([st.masses, st.masses]),
+        particle_type=torch.cat([st.particle_type, st.particle_type]),
+        active=torch.cat([st.active, st.active]),
+        batch=batch,
+    )
+    b = a.boundary
+    boundary = torchsph.BoundaryParticles(
+        positions=torch.cat([b.positions, b.positions]),
+        mass=torch.cat([b.mass, b.mass]),
+        batch=torch.cat([torch.zeros(nb, dtype=torch.int64), torch.ones(nb, dtype=torch.int64)]),
+    )
+    sim = torchsph.Simulator(a.config, boundary, a.domain)
+    out = sim.run(both, 15)
+    assert torch.allclose(out.positions[:n], alone.positions, atol=1e-10)
+    assert torch.allclose(out.positions[n:], alone.positions, atol=1e-10)
+
+
+def test_inactive_particles_are_frozen_and_ignored():
+    sc = torchsph.dam_break(dim=2, particles=(6, 8), spacing=0.05, tank=(0.8, 0.6), dtype=torch.float64)
+    ref = sc.simulator().run(sc.state, 10)
+    st = sc.state
+    parked = torch.full((5, 2), 0.7, dtype=torch.float64)  # inside the tank, but inactive
+    ext = torchsph.ParticleState(
+        positions=torch.cat([st.positions, parked]),
+        velocities=torch.cat([st.velocities, torch.zeros(5, 2, dtype=torch.float64)]),
+        masses=torch.cat([st.masses, st.masses[:5]]),
+        particle_type=torch.cat([st.particle_type, st.particle_type[:5]]),
+        active=torch.cat([st.active, torch.zeros(5, dtype=torch.bool)]),
+    )
+    out = sc.simulator().run(ext, 10)
+    assert torch.allclose(out.positions[: st.num_particles], ref.positions, atol=1e-10)
+    assert torch.equal(out.positions[st.num_particles :], parked)
+
+
+def test_neighbour_overflow_is_recovered_by_run():
+    sc = torchsph.dam_break(dim=2, particles=(6, 8), spacing=0.05, tank=(0.8, 0.6), dtype=torch.float64)
+    ref = sc.simulator().run(sc.state, 10)
+    sim = sc.simulator()
+    sim.fit_capacities(sc.state)
+    sim.fluid_search.capacity = 4  # far too small: the driver must grow it, not truncate
+    out = sim.run(sc.state, 10, check_every=5)
+    assert sim.fluid_search.capacity > 4
+    assert torch.allclose(out.positions, ref.positions, atol=1e-12)
+
+
+def test_diagnostics_are_tensors_and_bench_fields():
+    sc = torchsph.dam_break(dim=2, particles=(6, 8), spacing=0.05, tank=(0.8, 0.6))
+    sim = sc.simulator()
+    sim.fit_capacities(sc.state)
+    _, diag = sim(sc.state)
+    d = diag.to_dict()
+    for key in ("density_error_mean", "pressure_iterations", "cfl", "max_speed", "particles_outside"):
+        assert isinstance(getattr(diag, key), torch.Tensor)
+        assert key in d
+    assert d["pressure_iterations"] == 3
+    assert d["cfl"] == pytest.approx(d["max_speed"] * sc.config.dt / sc.config.support_radius)
+
+
+def test_sync_detector_catches_item():
+    with SyncDetector() as det:
+        torch.ones(3).sum().item()
+        bool(torch.ones(()) > 0)
+    assert len(det.syncs) == 2
