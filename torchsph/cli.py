@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from .errors import SimulationDiverged
+from .neighbors import resolve_backend
 from .scenes import SCENES, make_scene
 from .simulator import StageTimer
 
@@ -153,7 +154,7 @@ def cmd_bench(args) -> int:
         "device": str(args.device),
         "dtype": args.dtype,
         "threads": torch.get_num_threads(),
-        "neighbor_backend": sim.fluid_search.backend,
+        "neighbor_backend": resolve_backend(sim.fluid_search.backend, torch.device(args.device)),
         "stage_time_s": {k: v / args.steps for k, v in timer.totals.items()} if args.stages else None,
         "torch": torch.__version__,
     }

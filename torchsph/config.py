@@ -42,7 +42,8 @@ class SPHConfig:
         convergence_check_every: iterations between convergence checks.
         divergence_density_error: a maximum density error above this (fraction of rho0)
             is reported as divergence.
-        neighbor_backend: name of the neighbour-search backend (``"torch"`` is always there).
+        neighbor_backend: ``"auto"`` (compiled kernel where it builds, else pure torch),
+            ``"torch"`` or ``"compiled"``; see :mod:`torchsph.ops`.
         density_kernel: ``"spiky"`` (default) or ``"poly6"`` (the paper's literal choice);
             see :data:`torchsph.kernels.DENSITY_KERNELS` for the measured reason.
         pressure_gradient_correction: scale the pressure acceleration by the inverse of
@@ -62,7 +63,7 @@ class SPHConfig:
     max_pressure_iterations: int = 50
     convergence_check_every: int = 1
     divergence_density_error: float = 0.5
-    neighbor_backend: str = "torch"
+    neighbor_backend: str = "auto"
     density_kernel: str = "spiky"
     pressure_gradient_correction: bool = True
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import platform
 
 import torch
 
 from . import __version__
+from ._extensions import BACKEND_ENV, backend_for
 from .neighbors import available_backends
 
 #: What has actually been run on a GPU. Update only after a real run (README, CHANGELOG).
@@ -30,7 +32,14 @@ def environment_info() -> dict:
         "cuda_available": torch.cuda.is_available(),
         "devices": devices,
         "threads": torch.get_num_threads(),
-        "neighbor_backends": {"available": available_backends(), "cpu": "torch", "cuda": "torch"},
-        "cuda_status": "verified on a GPU" if CUDA_VERIFIED else "unverified: never run on a GPU",
+        "neighbor_backends": {
+            "available": available_backends(),
+            "cpu": backend_for(torch.device("cpu")),
+            "cuda": backend_for(torch.device("cuda")) if torch.cuda.is_available() else "no CUDA device",
+            "forced_by_env": os.environ.get(BACKEND_ENV),
+        },
+        "cuda_status": "verified on a GPU"
+        if CUDA_VERIFIED
+        else "unverified: the CUDA kernel and CUDA paths have never run on a GPU (the kernel is compile-checked)",
         "torch_scatter": scatter,
     }

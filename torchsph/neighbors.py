@@ -245,29 +245,72 @@ def neighbors_brute_force(
     return [torch.nonzero(row).flatten().tolist() for row in ok.cpu()]
 
 
-_BACKENDS = {"torch": neighbors_torch}
-
-
-def register_backend(name: str, fn) -> None:
-    """Register a neighbour backend with the signature of :func:`neighbors_torch`."""
-    _BACKENDS[name] = fn
+BACKENDS = ("auto", "torch", "compiled")
 
 
 def available_backends() -> list[str]:
-    return sorted(_BACKENDS)
+    return list(BACKENDS)
+
+
+def resolve_backend(backend: str, device: torch.device) -> str:
+    """``"auto"`` becomes what runs on ``device``: ``"compiled"`` where it builds, else ``"torch"``.
+
+    The environment variable ``TORCHSPH_NEIGHBOR_BACKEND=torch`` forces pure torch.
+    """
+    from . import _extensions
+
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
+    if _extensions.requested_backend() == "torch":
+        return "torch"
+    if backend == "auto":
+        return _extensions.backend_for(torch.device(device))
+    return backend
 
 
 def find_neighbors(
-    query, source, radius, capacity, candidate_capacity, backend: str = "torch", **kwargs
+    query,
+    source,
+    radius,
+    capacity,
+    candidate_capacity,
+    backend: str = "auto",
+    query_batch=None,
+    source_batch=None,
+    query_active=None,
+    source_active=None,
 ) -> NeighborTable:
-    """The one entry point every caller uses; ``backend`` selects the implementation."""
-    if backend not in _BACKENDS:
-        raise ValueError(f"backend must be one of {available_backends()}, got {backend!r}")
+    """The one entry point every caller uses: the ``torchsph::neighbors`` op as a table.
+
+    ``backend``: ``"auto"`` (compiled kernel where available, else torch), ``"torch"``
+    or ``"compiled"``. Arguments as in :func:`neighbors_torch`.
+    """
+    from .ops import neighbors_op
+
     if not radius > 0:
         raise ValueError(f"radius must be > 0, got {radius!r}")
     if capacity < 1 or candidate_capacity < 1:
         raise ValueError(f"capacity and candidate_capacity must be >= 1, got {capacity}, {candidate_capacity}")
-    return _BACKENDS[backend](query, source, radius, capacity, candidate_capacity, **kwargs)
+    if (query_batch is None) != (source_batch is None):
+        raise ValueError("query_batch and source_batch must be given together")
+    if query.shape[1] != source.shape[1]:
+        raise ValueError(f"query and source must have the same dim, got {query.shape[1]} and {source.shape[1]}")
+    backend = resolve_backend(backend, query.device)
+    index, count, max_cand, overflow = neighbors_op(
+        query.detach(),
+        source.detach(),
+        float(radius),
+        int(capacity),
+        int(candidate_capacity),
+        query_batch,
+        source_batch,
+        query_active,
+        source_active,
+        backend,
+    )
+    return NeighborTable(
+        index=index, count=count, overflow=overflow, max_candidates=max_cand, num_sources=source.shape[0]
+    )
 
 
 def _round_up(n: int, multiple: int = 8) -> int:
@@ -281,7 +324,7 @@ class NeighborSearch:
     step reported ``overflow``; the step is then recomputed with the larger capacities.
     """
 
-    def __init__(self, radius: float, capacity: int = 64, candidate_capacity: int = 256, backend: str = "torch"):
+    def __init__(self, radius: float, capacity: int = 64, candidate_capacity: int = 256, backend: str = "auto"):
         if not radius > 0:
             raise ValueError(f"radius must be > 0, got {radius!r}")
         self.radius = float(radius)
