@@ -62,9 +62,12 @@ def cmd_simulate(args) -> int:
     frames = out / "frames"
     frames.mkdir(parents=True, exist_ok=True)
     history: list[dict] = []
+    totals = {"wall_corrections": 0, "max_speed": 0.0}
     t0 = time.perf_counter()
 
     def on_frame(step, state, stacked):
+        totals["wall_corrections"] += int(stacked["wall_corrections"].sum())
+        totals["max_speed"] = max(totals["max_speed"], float(stacked["max_speed"].max()))
         last = {k: float(v[-1]) for k, v in stacked.items()}
         last["step"] = step
         last["time"] = step * scene.config.dt
@@ -103,6 +106,8 @@ def cmd_simulate(args) -> int:
         "steps_per_s": args.steps / wall if wall > 0 else None,
         "config": {k: v for k, v in vars(scene.config).items()},
         "final": history[-1] if history else None,
+        "wall_corrections_total": totals["wall_corrections"],
+        "max_speed_over_run": totals["max_speed"],
         "history": history,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -150,6 +155,7 @@ def cmd_bench(args) -> int:
         "pcisph_iterations_mean": float(d["pressure_iterations"].float().mean()),
         "max_speed": float(d["max_speed"][-1]),
         "particles_outside": int(d["particles_outside"][-1]),
+        "wall_corrections_total": int(d["wall_corrections"].sum()),
         "neighbor_overflow_steps": int(d["neighbor_overflow"].sum()),
         "device": str(args.device),
         "dtype": args.dtype,

@@ -11,7 +11,7 @@ One solve, with ``a_np`` the non-pressure acceleration of the step (DESIGN §1.5
 
 ``delta = 1 / (alpha beta (|sum gradW|^2 + sum |gradW|^2))``, ``beta = 2 (dt m / rho0)^2``,
 on the prototype lattice particle. ``rho_i`` in the pressure term is the density at the
-step start (Akinci et al. 2012 boundary term with ``p_b = p_i``).
+step start clamped below at ``rho0`` (Akinci et al. 2012 boundary term with ``p_b = p_i``).
 
 ``alpha`` is a constant gradient normalisation: on the prototype lattice the discrete
 first moment ``sum_j V_j (x_j - x_i) (x) gradW_ij`` is ``c I`` with ``c`` about 0.81 (2D,
@@ -114,7 +114,11 @@ class PCISPHPressure(nn.Module):
 
     def _pressure_acceleration(self, ctx: StepContext, pressure: torch.Tensor) -> torch.Tensor:
         st = ctx.state
-        q = pressure / (ctx.density * ctx.density)  # p / rho^2 per particle
+        # p / rho^2 with rho clamped below at rho0: a splash particle that was isolated at
+        # the step start (rho << rho0) and hits a wall would otherwise get p / rho^2
+        # blown up by its tiny density; compressed particles keep their own density.
+        rho = ctx.density.clamp(min=ctx.rest_density)
+        q = pressure / (rho * rho)
         pairs = ctx.fluid_pairs
         coeff = pairs.table.gather(st.masses) * (q[:, None] + pairs.table.gather(q))
         acc = -(coeff[..., None] * pairs.grad_w).sum(1)

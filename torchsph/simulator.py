@@ -41,7 +41,10 @@ class StepDiagnostics:
         cfl: ``max |v| dt / h`` after the step.
         max_speed: ``max |v|`` in m/s after the step.
         kinetic_energy: ``sum m |v|^2 / 2`` in J (J/m in 2D).
-        particles_outside: active particles outside the domain box.
+        particles_outside: active particles outside the domain box (after the
+            projection of ``enforce_domain``; non-finite positions count as outside).
+        wall_corrections: particles that crossed the domain box this step and were
+            projected back (0 when ``enforce_domain`` is off).
         nonfinite: any non-finite position or velocity.
         neighbor_overflow: a neighbour table was too small (the step is invalid).
         fluid_neighbors_max, fluid_candidates_max, boundary_neighbors_max,
@@ -58,6 +61,7 @@ class StepDiagnostics:
     max_speed: torch.Tensor
     kinetic_energy: torch.Tensor
     particles_outside: torch.Tensor
+    wall_corrections: torch.Tensor
     nonfinite: torch.Tensor
     neighbor_overflow: torch.Tensor
     fluid_neighbors_max: torch.Tensor
@@ -122,6 +126,12 @@ class Simulator(nn.Module):
         extra_forces: further force blocks ``f(ctx) -> (N, dim)`` acceleration.
         mass: reference particle mass for PCISPH's ``delta``; default: the
             prototype mass of ``config`` (what :mod:`torchsph.scenes` assigns).
+        enforce_domain: after integration, project particles that crossed the domain
+            box back onto it and remove their outward normal velocity. A last line of
+            defence behind the Akinci walls: in the 3D reference dam break, splash
+            particles with too few neighbours to build pressure crossed the single wall
+            layer (59 of 44,649 in 1 s without it). Each projection is counted in the
+            ``wall_corrections`` diagnostic, so the leak rate stays visible.
     """
 
     def __init__(
@@ -131,6 +141,7 @@ class Simulator(nn.Module):
         domain=None,
         extra_forces: list[nn.Module] | None = None,
         mass: float | None = None,
+        enforce_domain: bool = True,
     ):
         super().__init__()
         self.config = config
@@ -175,6 +186,7 @@ class Simulator(nn.Module):
             self.register_buffer("domain_hi", hi)
         else:
             self.domain_lo = self.domain_hi = None
+        self.enforce_domain = bool(enforce_domain) and domain is not None
 
     # ------------------------------------------------------------------ the step
     def _tables(self, state: ParticleState) -> tuple[NeighborTable, NeighborTable | None]:
@@ -220,12 +232,28 @@ class Simulator(nn.Module):
         if timer is not None:
             timer.mark("pressure")
         new = self.integrator(state, acc_np + pres.acceleration)
-        diag = self._diagnostics(new, pres, fluid, solid, rho)
+        new, corrections = self._enforce_domain(new)
+        diag = self._diagnostics(new, pres, fluid, solid, rho, corrections)
         if timer is not None:
             timer.mark("integrate")
         return new, diag
 
-    def _diagnostics(self, st, pres, fluid: NeighborTable, solid: NeighborTable | None, rho) -> StepDiagnostics:
+    def _enforce_domain(self, st: ParticleState) -> tuple[ParticleState, torch.Tensor]:
+        """Project particles outside the domain box onto it (see ``enforce_domain``)."""
+        if not self.enforce_domain:
+            return st, torch.zeros((), dtype=torch.int64, device=st.positions.device)
+        x, v = st.positions, st.velocities
+        lo, hi = self.domain_lo.to(x.dtype), self.domain_hi.to(x.dtype)
+        below, above = x < lo, x > hi
+        crossed = (below | above).any(1) & st.active
+        x_new = torch.minimum(torch.maximum(x, lo), hi)
+        v_new = torch.where((below & (v < 0)) | (above & (v > 0)), torch.zeros_like(v), v)
+        active = st.active[:, None]
+        x_new = torch.where(active, x_new, x)
+        v_new = torch.where(active, v_new, v)
+        return st.replace(positions=x_new, velocities=v_new), crossed.sum()
+
+    def _diagnostics(self, st, pres, fluid, solid, rho, corrections) -> StepDiagnostics:
         cfg = self.config
         active = st.active
         v = st.velocities
@@ -250,6 +278,7 @@ class Simulator(nn.Module):
             max_speed=max_speed.detach(),
             kinetic_energy=ke.detach(),
             particles_outside=outside,
+            wall_corrections=corrections,
             nonfinite=nonfinite,
             neighbor_overflow=overflow,
             fluid_neighbors_max=fluid.max_count(),

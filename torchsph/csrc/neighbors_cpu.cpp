@@ -92,17 +92,32 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
     return c0 + c1 * stride1 + (dim == 3 ? c2 * stride2 : 0) + b * n_cells;
   };
 
-  // Sort sources by cell key (stable: equal keys keep index order, as in the reference).
+  // Sort sources by cell key, stable (equal keys keep index order, as in the reference).
+  // Dense grids (the usual case) use a counting sort with a cell-start table, O(N + cells);
+  // sparse grids (widely spread points) fall back to a comparison sort and binary search.
   const int64_t inactive_key = std::numeric_limits<int64_t>::max();
+  const int64_t total_cells = n_cells * n_batches;
+  const bool dense = total_cells <= 8 * (ns + nq) + (int64_t(1) << 20);
   std::vector<int64_t> skey(ns), perm(ns);
 #pragma omp parallel for schedule(static)
   for (int64_t i = 0; i < ns; ++i) {
     const scalar_t* x = s + i * dim;
     skey[i] = (sa && !sa[i]) ? inactive_key
                              : key_of(cell(x, 0), cell(x, 1), dim == 3 ? cell(x, 2) : 0, batched ? sb[i] : 0);
-    perm[i] = i;
   }
-  std::stable_sort(perm.begin(), perm.end(), [&](int64_t a, int64_t b) { return skey[a] < skey[b]; });
+  std::vector<int64_t> cell_start;
+  if (dense) {
+    cell_start.assign(total_cells + 2, 0);
+    for (int64_t i = 0; i < ns; ++i)
+      if (skey[i] != inactive_key) ++cell_start[skey[i] + 1];
+    for (int64_t c = 0; c <= total_cells; ++c) cell_start[c + 1] += cell_start[c];
+    std::vector<int64_t> fill(cell_start.begin(), cell_start.end() - 1);
+    int64_t n_inactive = cell_start[total_cells];
+    for (int64_t i = 0; i < ns; ++i) perm[skey[i] == inactive_key ? n_inactive++ : fill[skey[i]]++] = i;
+  } else {
+    for (int64_t i = 0; i < ns; ++i) perm[i] = i;
+    std::stable_sort(perm.begin(), perm.end(), [&](int64_t a, int64_t b) { return skey[a] < skey[b]; });
+  }
   std::vector<int64_t> sorted_key(ns);
   std::vector<scalar_t> sorted_pos(ns * dim);
 #pragma omp parallel for schedule(static)
@@ -110,6 +125,17 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
     sorted_key[i] = skey[perm[i]];
     for (int a = 0; a < dim; ++a) sorted_pos[i * dim + a] = s[perm[i] * dim + a];
   }
+  // Positions in sorted order [first, last) of the cells with keys k .. k + 2.
+  auto run_range = [&](int64_t k, int64_t& f, int64_t& l) {
+    if (dense) {
+      f = cell_start[k];
+      l = cell_start[std::min(k + 3, total_cells)];
+    } else {
+      auto first = std::lower_bound(sorted_key.begin(), sorted_key.end(), k);
+      f = first - sorted_key.begin();
+      l = std::upper_bound(first, sorted_key.end(), k + 2) - sorted_key.begin();
+    }
+  };
 
   int64_t* out = index.data_ptr<int64_t>();
   int64_t* cnt = count.data_ptr<int64_t>();
@@ -128,10 +154,8 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
       found.clear();
       for (int r = 0; r < n_runs; ++r) {
         const int64_t o1 = r % 3 - 1, o2 = dim == 3 ? r / 3 - 1 : 0;
-        const int64_t k_lo = key_of(c0 - 1, c1 + o1, c2 + o2, b);
-        auto first = std::lower_bound(sorted_key.begin(), sorted_key.end(), k_lo);
-        auto last = std::upper_bound(first, sorted_key.end(), k_lo + 2);
-        const int64_t f = first - sorted_key.begin(), l = last - sorted_key.begin();
+        int64_t f, l;
+        run_range(key_of(c0 - 1, c1 + o1, c2 + o2, b), f, l);
         global_max_run = std::max(global_max_run, l - f);
         for (int64_t j = f; j < l; ++j) {
           const scalar_t* y = sorted_pos.data() + j * dim;

@@ -1,0 +1,89 @@
+"""Neighbour-table build time: pure torch vs the compiled kernel (median of runs, with warm-up).
+
+The clouds are the dam-break block (spacing 0.05 m, radius 0.1 m) scaled to the requested
+particle counts, with a small jitter so that no point sits exactly on a cell face.
+
+    python benchmarks/neighbors.py --threads 2 --sizes 44649 180000 720000 --json
+    python benchmarks/neighbors.py --device cuda --sizes 44649 1000000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+
+import torch
+
+from torchsph.neighbors import find_neighbors
+
+
+def block(n: int, device, spacing=0.05) -> torch.Tensor:
+    """About ``n`` lattice points in a 33 : 41 : 33 block, trimmed to exactly ``n``."""
+    s = (n / (33 * 41 * 33)) ** (1 / 3)
+    counts = [math.ceil(33 * s), math.ceil(41 * s), math.ceil(33 * s)]
+    axes = [(torch.arange(c, dtype=torch.float32) + 0.5) * spacing for c in counts]
+    x = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)[:n]
+    g = torch.Generator().manual_seed(0)
+    x = x + 0.002 * (torch.rand(x.shape, generator=g) - 0.5)
+    return x.to(device)
+
+
+def time_backend(x, backend, repeats, warmup, capacity=64, candidates=640):
+    sync = torch.cuda.synchronize if x.device.type == "cuda" else (lambda: None)
+    for _ in range(warmup):
+        t = find_neighbors(x, x, 0.1, capacity, candidates, backend=backend)
+    assert not bool(t.overflow)
+    times = []
+    for _ in range(repeats):
+        sync()
+        t0 = time.perf_counter()
+        find_neighbors(x, x, 0.1, capacity, candidates, backend=backend)
+        sync()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), t
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--sizes", type=int, nargs="+", default=[44649, 180000, 720000])
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--torch-repeats", type=int, default=3, help="repeats for the (slow) pure-torch path")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    rows = []
+    for n in args.sizes:
+        x = block(n, args.device)
+        t_c, tab_c = time_backend(x, "compiled", args.repeats, args.warmup)
+        t_t, tab_t = time_backend(x, "torch", args.torch_repeats, args.warmup)
+        same = torch.equal(tab_c.index, tab_t.index) and torch.equal(tab_c.count, tab_t.count)
+        rows.append(
+            {
+                "particles": n,
+                "device": args.device,
+                "threads": torch.get_num_threads(),
+                "compiled_ms": 1e3 * t_c,
+                "torch_ms": 1e3 * t_t,
+                "speedup": t_t / t_c,
+                "identical_tables": same,
+            }
+        )
+        if not args.json:
+            r = rows[-1]
+            print(
+                f"{n:>9} particles  compiled {r['compiled_ms']:9.2f} ms  torch {r['torch_ms']:9.1f} ms  "
+                f"x{r['speedup']:.1f}  identical={same}",
+                flush=True,
+            )
+    if args.json:
+        print(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
