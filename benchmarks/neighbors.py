@@ -54,6 +54,7 @@ def main():
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--torch-repeats", type=int, default=3, help="repeats for the (slow) pure-torch path")
+    p.add_argument("--torch-max", type=int, default=10**9, help="skip pure torch above this many particles")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -61,8 +62,11 @@ def main():
     for n in args.sizes:
         x = block(n, args.device)
         t_c, tab_c = time_backend(x, "compiled", args.repeats, args.warmup)
-        t_t, tab_t = time_backend(x, "torch", args.torch_repeats, args.warmup)
-        same = torch.equal(tab_c.index, tab_t.index) and torch.equal(tab_c.count, tab_t.count)
+        if n <= args.torch_max:
+            t_t, tab_t = time_backend(x, "torch", args.torch_repeats, args.warmup)
+            same = torch.equal(tab_c.index, tab_t.index) and torch.equal(tab_c.count, tab_t.count)
+        else:
+            t_t, same = float("nan"), None
         rows.append(
             {
                 "particles": n,

@@ -75,12 +75,16 @@ def test_dam_break_surge_front_follows_martin_moyce():
 def test_dam_break_conserves_particles_and_stays_in_tank():
     sc = torchsph.dam_break(dim=2, particles=(20, 30), spacing=0.02, tank=(1.2, 0.8))
     sim = sc.simulator()
-    outside = []
-    state = sim.run(
-        sc.state, 400, check_every=20, callback=lambda s, st, d: outside.append(int(d["particles_outside"].max()))
-    )
+    outside, corrections = [], []
+
+    def record(step, st, d):
+        outside.append(int(d["particles_outside"].max()))
+        corrections.append(int(d["wall_corrections"].sum()))
+
+    state = sim.run(sc.state, 400, check_every=20, callback=record)
     assert state.num_particles == 600 and bool(state.active.all())
     assert max(outside) == 0
+    assert sum(corrections) == 0  # the Akinci walls alone held: the projection never acted
     # No centre ever crosses the innermost wall particles (half a spacing outside the
     # tank interior); measured penetration beyond the wall plane is about 0.2 spacing.
     lo, hi = torch.tensor(sc.domain[0]), torch.tensor(sc.domain[1])

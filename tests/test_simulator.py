@@ -169,3 +169,22 @@ def test_sync_detector_catches_item():
         torch.ones(3).sum().item()
         bool(torch.ones(()) > 0)
     assert len(det.syncs) == 2
+
+
+def test_domain_projection_catches_a_particle_crossing_the_wall():
+    sc = torchsph.dam_break(dim=2, particles=(4, 4), spacing=0.05, tank=(0.6, 0.6), dtype=torch.float64)
+    x = sc.state.positions.clone()
+    v = sc.state.velocities.clone()
+    x[0] = torch.tensor([0.3, 0.3], dtype=torch.float64)
+    v[0] = torch.tensor([-400.0, 3.0], dtype=torch.float64)  # leaves through x = 0 in one step
+    sim = sc.simulator()
+    sim.fit_capacities(sc.state)
+    new, diag = sim(sc.state.replace(positions=x, velocities=v))
+    lo = sc.domain[0][0]
+    assert float(new.positions[0, 0]) == pytest.approx(lo)
+    assert float(new.velocities[0, 0]) == 0.0 and float(new.velocities[0, 1]) != 0.0
+    assert int(diag.wall_corrections) == 1 and int(diag.particles_outside) == 0
+    off = torchsph.Simulator(sc.config, sc.boundary, sc.domain, enforce_domain=False)
+    off.fit_capacities(sc.state)
+    _, diag_off = off(sc.state.replace(positions=x, velocities=v))
+    assert int(diag_off.particles_outside) == 1 and int(diag_off.wall_corrections) == 0
