@@ -178,3 +178,15 @@ def test_torch_compile_fullgraph_through_the_op():
 
     compiled = torch.compile(density, fullgraph=True, backend="eager")
     assert torch.allclose(compiled(x), density(x))
+
+
+def test_pair_within_an_ulp_of_the_radius_is_classified_alike(backend):
+    # float32 |d|^2 equals float32(0.01) here: every backend must round r^2 the same way.
+    x = torch.tensor(
+        [
+            [0.8248665928840637, 1.024680733680725, 0.8741253018379211],
+            [0.8244476914405823, 1.0256502628326416, 0.9741197228431702],
+        ],
+        dtype=torch.float32,
+    )
+    check(x, x, 0.1, backend=backend)

@@ -95,8 +95,8 @@ def _get(kind: str, loader):
 
 def cpu_extension():
     """The compiled CPU module, or ``None`` (pure torch)."""
-    flags = ["-O3", "-fopenmp"]
-    return _get("cpu", lambda: _load("cpu", _CPU_SOURCES, extra_cflags=flags, extra_ldflags=["-fopenmp"]))
+    # std::thread parallelism (see neighbors_cpu.cpp for why not OpenMP).
+    return _get("cpu", lambda: _load("cpu", _CPU_SOURCES, extra_cflags=["-O3", "-pthread"], extra_ldflags=["-pthread"]))
 
 
 def cuda_extension():

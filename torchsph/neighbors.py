@@ -73,6 +73,18 @@ class NeighborTable:
         return self.count.max() if self.count.numel() else self.count.new_zeros(())
 
 
+def squared_norm(d: torch.Tensor) -> torch.Tensor:
+    """``sum_a d_a^2`` over the last axis, added left to right.
+
+    The explicit order makes every backend (torch, C++, CUDA) round identically, so pairs
+    within an ulp of the radius are classified the same way everywhere.
+    """
+    out = d[..., 0] * d[..., 0]
+    for a in range(1, d.shape[-1]):
+        out = out + d[..., a] * d[..., a]
+    return out
+
+
 def _empty_table(nq: int, ns: int, capacity: int, device) -> NeighborTable:
     return NeighborTable(
         index=torch.full((nq, capacity), ns, dtype=torch.int64, device=device),
@@ -204,7 +216,7 @@ def neighbors_torch(
         valid = slots < length[:, :, None]
         pos = torch.where(valid, pos, ns).view(n, -1)  # ns: the zero row, masked below
         d = q[:, None, :] - sorted_source[pos]
-        within = valid.view(n, -1) & ((d * d).sum(-1) < r2)
+        within = valid.view(n, -1) & (squared_norm(d) < r2)
         if query_active is not None:
             within = within & query_active[start : start + chunk_size, None]
         count = within.sum(1)
@@ -234,7 +246,7 @@ def neighbors_brute_force(
     source_active: torch.Tensor | None = None,
 ) -> list[list[int]]:
     """O(Nq * Ns) reference: sorted neighbour lists per query (for tests)."""
-    d2 = ((query[:, None, :] - source[None, :, :]) ** 2).sum(-1)
+    d2 = squared_norm(query[:, None, :] - source[None, :, :])
     ok = d2 < radius * radius
     if query_batch is not None:
         ok &= query_batch[:, None] == source_batch[None, :]

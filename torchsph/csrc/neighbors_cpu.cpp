@@ -1,21 +1,43 @@
-// Fixed-capacity neighbour tables on the CPU (OpenMP), same contract as
+// Fixed-capacity neighbour tables on the CPU, same contract as
 // torchsph.neighbors.neighbors_torch: sources hashed into cells of size `radius`,
 // sorted by cell key, and for each query the 3^(dim-1) runs of three x-adjacent
 // cells are scanned; pairs with |x_q - x_s| < radius are kept, sorted ascending
 // per query, padded with the sentinel Ns. `count` is the true count (may exceed K).
+// Parallel loops run on short-lived std::threads, as many as torch.get_num_threads().
+// Not OpenMP: at::parallel_for's OpenMP pragma lives in a header, so it would need
+// -fopenmp and a second OpenMP runtime beside torch's bundled one, whose idle threads
+// spin-wait and slow the torch ops of the rest of the step down.
+#include <ATen/Parallel.h>
 #include <torch/extension.h>
 
 #include <algorithm>
+#include <atomic>
+#include <thread>
 #include <cmath>
 #include <cstdint>
 #include <limits>
 #include <vector>
 
-#ifdef _OPENMP
-#include <omp.h>
-#endif
 
 namespace {
+
+// Split [0, n) into contiguous chunks of at least `grain`, one per thread.
+template <typename F>
+void parallel_for(int64_t n, int64_t grain, const F& fn) {
+  const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), (n + grain - 1) / grain));
+  if (threads <= 1) {
+    fn(0, n);
+    return;
+  }
+  std::vector<std::thread> pool;
+  const int64_t chunk = (n + threads - 1) / threads;
+  for (int64_t t = 1; t < threads; ++t) {
+    const int64_t b = t * chunk, e = std::min(n, b + chunk);
+    if (b < e) pool.emplace_back([&fn, b, e] { fn(b, e); });
+  }
+  fn(0, std::min(n, chunk));
+  for (auto& th : pool) th.join();
+}
 
 template <typename scalar_t>
 std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torch::Tensor& source, double radius_d,
@@ -24,7 +46,8 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
                                           const torch::Tensor& source_active) {
   const int64_t nq = query.size(0), ns = source.size(0), dim = query.size(1);
   const scalar_t radius = static_cast<scalar_t>(radius_d);
-  const scalar_t r2 = radius * radius;
+  // radius^2 in double, then rounded once: what torch does with `d2 < radius * radius`.
+  const scalar_t r2 = static_cast<scalar_t>(radius_d * radius_d);
   auto index = torch::full({nq, capacity}, ns, torch::kInt64);
   auto count = torch::zeros({nq}, torch::kInt64);
   auto max_cand = torch::zeros({}, torch::kInt64);
@@ -99,12 +122,13 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
   const int64_t total_cells = n_cells * n_batches;
   const bool dense = total_cells <= 8 * (ns + nq) + (int64_t(1) << 20);
   std::vector<int64_t> skey(ns), perm(ns);
-#pragma omp parallel for schedule(static)
-  for (int64_t i = 0; i < ns; ++i) {
-    const scalar_t* x = s + i * dim;
-    skey[i] = (sa && !sa[i]) ? inactive_key
-                             : key_of(cell(x, 0), cell(x, 1), dim == 3 ? cell(x, 2) : 0, batched ? sb[i] : 0);
-  }
+  parallel_for(ns, 2048, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      const scalar_t* x = s + i * dim;
+      skey[i] = (sa && !sa[i]) ? inactive_key
+                               : key_of(cell(x, 0), cell(x, 1), dim == 3 ? cell(x, 2) : 0, batched ? sb[i] : 0);
+    }
+  });
   std::vector<int64_t> cell_start;
   if (dense) {
     cell_start.assign(total_cells + 2, 0);
@@ -120,11 +144,12 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
   }
   std::vector<int64_t> sorted_key(ns);
   std::vector<scalar_t> sorted_pos(ns * dim);
-#pragma omp parallel for schedule(static)
-  for (int64_t i = 0; i < ns; ++i) {
-    sorted_key[i] = skey[perm[i]];
-    for (int a = 0; a < dim; ++a) sorted_pos[i * dim + a] = s[perm[i] * dim + a];
-  }
+  parallel_for(ns, 2048, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      sorted_key[i] = skey[perm[i]];
+      for (int a = 0; a < dim; ++a) sorted_pos[i * dim + a] = s[perm[i] * dim + a];
+    }
+  });
   // Positions in sorted order [first, last) of the cells with keys k .. k + 2.
   auto run_range = [&](int64_t k, int64_t& f, int64_t& l) {
     if (dense) {
@@ -140,13 +165,12 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
   int64_t* out = index.data_ptr<int64_t>();
   int64_t* cnt = count.data_ptr<int64_t>();
   const int n_runs = dim == 3 ? 9 : 3;
-  int64_t global_max_run = 0;
-#pragma omp parallel reduction(max : global_max_run)
-  {
+  std::atomic<int64_t> global_max_run{0};
+  parallel_for(nq, 256, [&](int64_t begin, int64_t end) {
     std::vector<int64_t> found;
     found.reserve(256);
-#pragma omp for schedule(dynamic, 256)
-    for (int64_t i = 0; i < nq; ++i) {
+    int64_t local_max_run = 0;
+    for (int64_t i = begin; i < end; ++i) {
       if (qa && !qa[i]) continue;
       const scalar_t* x = q + i * dim;
       const int64_t c0 = cell(x, 0), c1 = cell(x, 1), c2 = dim == 3 ? cell(x, 2) : 0;
@@ -156,7 +180,7 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
         const int64_t o1 = r % 3 - 1, o2 = dim == 3 ? r / 3 - 1 : 0;
         int64_t f, l;
         run_range(key_of(c0 - 1, c1 + o1, c2 + o2, b), f, l);
-        global_max_run = std::max(global_max_run, l - f);
+        local_max_run = std::max(local_max_run, l - f);
         for (int64_t j = f; j < l; ++j) {
           const scalar_t* y = sorted_pos.data() + j * dim;
           scalar_t d2 = 0;
@@ -173,8 +197,11 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
       const int64_t m = std::min(n, capacity);
       for (int64_t k = 0; k < m; ++k) out[i * capacity + k] = found[k];
     }
-  }
-  max_cand.fill_(global_max_run * n_runs);
+    int64_t prev = global_max_run.load();
+    while (prev < local_max_run && !global_max_run.compare_exchange_weak(prev, local_max_run)) {
+    }
+  });
+  max_cand.fill_(global_max_run.load() * n_runs);
   overflow.fill_(count.max().item<int64_t>() > capacity);
   return {index, count, max_cand, overflow};
 }

@@ -73,7 +73,7 @@ __global__ void query_kernel(const scalar_t* __restrict__ q, int64_t nq, const s
     count[i] = 0;
     return;
   }
-  const scalar_t r2 = static_cast<scalar_t>(radius) * static_cast<scalar_t>(radius);
+  const scalar_t r2 = static_cast<scalar_t>(radius * radius);  // rounded once, as torch does
   int64_t c[3];
   for (int a = 0; a < dim; ++a) c[a] = cell_of(q[i * dim + a], g.lo[a], g.dims[a], radius);
   const int64_t b = qbatch ? qbatch[i] : 0;
