@@ -199,6 +199,7 @@ def neighbors_torch(
     per_run = max(1, -(-candidate_capacity // n_runs))
     r2 = radius * radius
     slots = torch.arange(per_run, device=device)
+    perm_ext = torch.cat([perm, perm.new_full((1,), ns)])  # the padding position maps to the sentinel
     out_index, out_count, out_cand = [], [], []
     for start in range(0, nq, chunk_size):
         q = query[start : start + chunk_size]
@@ -224,7 +225,6 @@ def neighbors_torch(
         keep = within & (slot < capacity)
         table = torch.full((n, capacity + 1), ns, dtype=torch.int64, device=device)
         table.scatter_(1, torch.where(keep, slot, capacity), torch.where(keep, pos, ns))
-        perm_ext = torch.cat([perm, perm.new_full((1,), ns)])
         out_index.append(perm_ext[table[:, :capacity]].sort(dim=1).values)
         out_count.append(count)
         out_cand.append(length.max() * n_runs)

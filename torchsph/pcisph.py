@@ -112,20 +112,15 @@ class PCISPHPressure(nn.Module):
         self.max_iterations = int(max_iterations)
         self.check_every = int(check_every)
 
-    def _pressure_acceleration(self, ctx: StepContext, pressure: torch.Tensor) -> torch.Tensor:
-        st = ctx.state
-        # p / rho^2 with rho clamped below at rho0: a splash particle that was isolated at
-        # the step start (rho << rho0) and hits a wall would otherwise get p / rho^2
-        # blown up by its tiny density; compressed particles keep their own density.
-        rho = ctx.density.clamp(min=ctx.rest_density)
-        q = pressure / (rho * rho)
+    def _pressure_acceleration(self, ctx: StepContext, pressure, inv_rho_sq, mass_j, boundary_mass_j) -> torch.Tensor:
+        """``a_p`` for ``pressure``; the other arguments are per-step constants hoisted out of the loop."""
+        q = pressure * inv_rho_sq
         pairs = ctx.fluid_pairs
-        coeff = pairs.table.gather(st.masses) * (q[:, None] + pairs.table.gather(q))
+        coeff = mass_j * (q[:, None] + pairs.table.gather(q))
         acc = -(coeff[..., None] * pairs.grad_w).sum(1)
         if ctx.boundary_pairs is not None:
-            bp = ctx.boundary_pairs
-            coeff_b = bp.table.gather(ctx.boundary_mass) * q[:, None]
-            acc = acc - (coeff_b[..., None] * bp.grad_w).sum(1)
+            coeff_b = boundary_mass_j * q[:, None]
+            acc = acc - (coeff_b[..., None] * ctx.boundary_pairs.grad_w).sum(1)
         return self.alpha * acc
 
     def forward(self, ctx: StepContext, nonpressure_acceleration: torch.Tensor) -> PressureResult:
@@ -134,6 +129,13 @@ class PCISPHPressure(nn.Module):
         rho0 = ctx.rest_density
         active = st.active
         n_active = active.sum().clamp(min=1).to(x.dtype)
+        # p / rho^2 with rho clamped below at rho0: a splash particle that was isolated at
+        # the step start (rho << rho0) and hits a wall would otherwise get p / rho^2
+        # blown up by its tiny density; compressed particles keep their own density.
+        rho = ctx.density.clamp(min=rho0)
+        inv_rho_sq = 1.0 / (rho * rho)
+        mass_j = ctx.fluid_table.gather(st.masses)
+        boundary_mass_j = None if ctx.boundary_pairs is None else ctx.boundary_table.gather(ctx.boundary_mass)
         pressure = torch.zeros_like(st.masses)
         acc_p = torch.zeros_like(x)
         err_mean = err_max = x.new_zeros(())
@@ -146,7 +148,7 @@ class PCISPHPressure(nn.Module):
             )
             err = rho_star - rho0
             pressure = torch.where(active, (pressure + self.delta * err).clamp(min=0.0), torch.zeros_like(pressure))
-            acc_p = self._pressure_acceleration(ctx, pressure)
+            acc_p = self._pressure_acceleration(ctx, pressure, inv_rho_sq, mass_j, boundary_mass_j)
             compression = torch.where(active, err.clamp(min=0.0) / rho0, torch.zeros_like(err))
             err_mean = compression.sum() / n_active
             err_max = compression.max() if compression.numel() else err_mean

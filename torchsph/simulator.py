@@ -346,14 +346,14 @@ class Simulator(nn.Module):
     def check_divergence(self, stacked: dict[str, torch.Tensor], first_step: int) -> None:
         """Raise :class:`SimulationDiverged` for the first bad step in ``stacked`` diagnostics."""
         cfg = self.config
-        tests = [
-            ("nonfinite", stacked["nonfinite"].bool(), "positions or velocities became NaN/Inf"),
-            ("density_error_max", stacked["density_error_max"] > cfg.divergence_density_error, ""),
-            ("cfl", stacked["cfl"] > 1.0, "particles move more than a support radius per step"),
-        ]
+        tests = {
+            "nonfinite": stacked["nonfinite"].bool(),
+            "density_error_max": stacked["density_error_max"] > cfg.divergence_density_error,
+            "cfl": stacked["cfl"] > 1.0,  # particles move more than a support radius per step
+        }
         worst = None
-        for name, bad, _ in tests:
-            bad = bad | ~torch.isfinite(stacked[name].to(torch.float64)) if name != "nonfinite" else bad
+        for name, bad in tests.items():
+            bad = bad | ~torch.isfinite(stacked[name].to(torch.float64))
             if bad.any():
                 i = int(torch.nonzero(bad).flatten()[0])
                 if worst is None or i < worst[0]:
