@@ -3,7 +3,15 @@
 import pytest
 import torch
 
-from torchsph.neighbors import NeighborSearch, find_neighbors, neighbors_brute_force
+from torchsph.neighbors import (
+    NeighborSearch,
+    PeriodicBox,
+    SortedCellTable,
+    find_neighbors,
+    neighbors_brute_force,
+    query_cell_table,
+    squared_norm,
+)
 
 
 def table_lists(table):
@@ -160,8 +168,8 @@ def test_opcheck_on_the_custom_op():
     x = torch.rand(60, 3, generator=g)
     b = torch.randint(0, 2, (60,), generator=g)
     for backend in BACKENDS:
-        torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, None, None, None, None, backend))
-        torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, b, b, None, None, backend))
+        torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, None, None, None, None, None, None, backend))
+        torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, b, b, None, None, None, None, backend))
 
 
 def test_torch_compile_fullgraph_through_the_op():
@@ -190,3 +198,190 @@ def test_pair_within_an_ulp_of_the_radius_is_classified_alike(backend):
         dtype=torch.float32,
     )
     check(x, x, 0.1, backend=backend)
+
+
+# ---------------------------------------------------------------- periodic boxes
+
+PERIODIC_FLAGS = {2: [(True, True), (True, False), (False, True)], 3: [(True, True, True), (True, False, True)]}
+
+
+def periodic_cases():
+    return [(dim, flags) for dim in (2, 3) for flags in PERIODIC_FLAGS[dim]]
+
+
+@pytest.mark.parametrize("dim,flags", periodic_cases())
+@pytest.mark.parametrize("seed", [0, 1])
+def test_periodic_random_clouds_match_brute_force(dim, flags, seed, device, backend):
+    g = torch.Generator().manual_seed(seed)
+    box = PeriodicBox((-0.3,) * dim, (0.9,) * dim, flags)  # 1.2 m: 5 cells of 0.24 m at h = 0.23
+    x = (torch.rand(500, dim, generator=g) * 1.2 - 0.3).to(device)
+    check(x, x, 0.23, box=box, backend=backend)
+    # batches, and queries that differ from the sources
+    b = torch.randint(0, 3, (500,), generator=g).to(device)
+    check(x, x, 0.23, box=box, backend=backend, query_batch=b, source_batch=b)
+    check(x[:120], x[200:], 0.23, box=box, backend=backend)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_periodic_exactly_three_cells(dim, device, backend):
+    # L = 3 h: the whole stencil is the whole box along each axis, still visited once.
+    g = torch.Generator().manual_seed(11)
+    box = PeriodicBox((0.0,) * dim, (0.75,) * dim, (True,) * dim)
+    x = (torch.rand(300, dim, generator=g) * 0.75).to(device)
+    t = check(x, x, 0.25, capacity=320, cand=4096, box=box, backend=backend)
+    rows = table_lists(t)
+    assert all(len(r) == len(set(r)) for r in rows)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_periodic_seam_adversarial(dim, device, backend):
+    # Exactly representable coordinates: 0.25 across the seam of [0, 1) is exactly h = 0.25.
+    pad = [0.5] * (dim - 1)
+    pts = [
+        [0.125] + pad,  # 0: 0.25 from 3 across the seam -> excluded
+        [0.0] + pad,  # 1: on the lo face
+        [1.0] + pad,  # 2: on the hi face: the same place as 1 (distance 0)
+        [0.875] + pad,  # 3
+        [0.8750001] + pad,  # 4: just under h from 0 across the seam -> included
+        [-0.0625] + pad,  # 5: outside the box below lo (0.0625 from 1 and 2)
+        [1.0625] + pad,  # 6: outside above hi (0.1875 from 4 ... and 0.0625 from 1)
+    ]
+    x = torch.tensor(pts, dtype=torch.float32, device=device)
+    box = PeriodicBox((0.0,) * dim, (1.0,) * dim, (True,) * dim)
+    rows = table_lists(check(x, x, 0.25, box=box, backend=backend))
+    assert 3 not in rows[0] and 4 in rows[0] and 0 in rows[4]
+    assert 2 in rows[1] and 1 in rows[2] and 5 in rows[2] and 6 in rows[1]
+    assert all(len(r) == len(set(r)) for r in rows)  # found exactly once
+    # the same along the last axis (the slowest in key order)
+    y = x.flip(1)
+    check(y, y, 0.25, box=box, backend=backend)
+
+
+def test_periodic_pair_within_an_ulp_across_the_seam_is_classified_alike(device, backend):
+    # |d| rounds to just below / exactly at h after the minimum-image shift in float32:
+    # search, brute force and pair geometry must agree.
+    from torchsph.pairs import displacements
+
+    h = 0.1
+    box = PeriodicBox((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (True, True, True))
+    base = torch.tensor([0.95, 0.5, 0.5], dtype=torch.float32)
+    pts = [base]
+    for k in range(-3, 4):  # partners straddling distance h across the seam
+        p = base.clone()
+        p[0] = torch.nextafter(torch.tensor(0.05, dtype=torch.float32), torch.tensor(float(k)))
+        p[0] = p[0] + k * 1e-8
+        pts.append(p)
+    x = torch.stack(pts).to(device)
+    t = check(x, x, h, box=box, backend=backend)
+    r2 = squared_norm(displacements(x, x, t)).cpu()
+    assert bool((r2[t.mask.cpu()] < torch.tensor(h * h, dtype=torch.float32)).all())
+
+
+def test_periodic_box_too_small_is_rejected():
+    x = torch.rand(10, 2)
+    box = PeriodicBox((0.0, 0.0), (0.29, 1.0), (True, False))
+    with pytest.raises(ValueError, match="box: periodic axis 0"):
+        find_neighbors(x, x, 0.1, 8, 64, box=box)
+    with pytest.raises(ValueError, match="box"):
+        NeighborSearch(0.1, box=box)
+    with pytest.raises(ValueError, match="lo < hi"):
+        PeriodicBox((0.0, 0.0), (0.0, 1.0), (True, False))
+    with pytest.raises(ValueError, match="dim"):
+        find_neighbors(torch.rand(4, 3), torch.rand(4, 3), 0.1, 8, 64, box=box)
+
+
+def test_opcheck_on_the_custom_ops_with_periodic_boxes():
+    from torchsph.ops import neighbors_in_table_op, neighbors_op
+
+    g = torch.Generator().manual_seed(12)
+    x = torch.rand(60, 3, generator=g)
+    b = torch.randint(0, 2, (60,), generator=g)
+    box = PeriodicBox((0.0,) * 3, (1.0,) * 3, (True, False, True))
+    plo, plen = box.op_args(0.3, 3)
+    for backend in BACKENDS:
+        torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, b, b, None, None, plo, plen, backend))
+        for batch, tb in ((None, None), (b, b)):
+            t = SortedCellTable.build(x, 0.3, source_batch=tb, box=box)
+            args = (x, t.sorted_keys, t.perm, t.sorted_positions, t.grid, t.radius, 32, 512, batch, None, plen, backend)
+            torch.library.opcheck(neighbors_in_table_op, args)
+
+
+def test_torch_compile_fullgraph_with_a_periodic_box():
+    from torchsph.kernels import poly6
+    from torchsph.pairs import squared_distances
+
+    g = torch.Generator().manual_seed(13)
+    x = torch.rand(80, 2, generator=g)
+    box = PeriodicBox((0.0, 0.0), (1.0, 1.0), (True, True))
+
+    def density(x):
+        t = find_neighbors(x, x, 0.3, 64, 1024, backend="torch", box=box)
+        return (t.mask * poly6(squared_distances(x, x, t), 0.3, 2)).sum(1)
+
+    compiled = torch.compile(density, fullgraph=True, backend="eager")
+    assert torch.allclose(compiled(x), density(x))
+
+
+# ---------------------------------------------------------------- static (prebuilt) tables
+
+
+def check_static(query, source, radius, backend, capacity=128, cand=2048, box=None, qb=None, sb=None, qa=None, sa=None):
+    table = SortedCellTable.build(source, radius, source_batch=sb, source_active=sa, box=box)
+    got = query_cell_table(table, query, capacity, cand, backend=backend, query_batch=qb, query_active=qa, box=box)
+    ref = find_neighbors(
+        query, source, radius, capacity, cand, backend="torch", query_batch=qb, source_batch=sb,
+        query_active=qa, source_active=sa, box=box,
+    )  # fmt: skip
+    assert not bool(got.overflow)
+    assert torch.equal(got.index, ref.index) and torch.equal(got.count, ref.count)
+    want = neighbors_brute_force(query, source, radius, qb, sb, qa, sa, box=box)
+    assert table_lists(got) == want
+    return got
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("periodic", [False, True])
+def test_static_table_matches_the_dynamic_search(dim, periodic, device, backend):
+    g = torch.Generator().manual_seed(14)
+    box = PeriodicBox((0.0,) * dim, (1.0,) * dim, (True,) + (False,) * (dim - 1)) if periodic else None
+    src = torch.rand(400, dim, generator=g).to(device)
+    # queries inside, around and far outside the sources' grid
+    q = (torch.rand(300, dim, generator=g) * 1.6 - 0.3).to(device)
+    check_static(q, src, 0.17, backend, box=box)
+    sb = torch.randint(0, 2, (400,), generator=g).to(device)
+    qb = torch.randint(0, 2, (300,), generator=g).to(device)
+    sa = (torch.rand(400, generator=g) > 0.2).to(device)
+    qa = (torch.rand(300, generator=g) > 0.2).to(device)
+    check_static(q, src, 0.17, backend, box=box, qb=qb, sb=sb, qa=qa, sa=sa)
+
+
+def test_static_table_overflow_and_errors(device, backend):
+    g = torch.Generator().manual_seed(15)
+    src = (torch.rand(100, 3, generator=g) * 0.1).to(device)
+    table = SortedCellTable.build(src, 0.5)
+    t = query_cell_table(table, src[:10], 16, 4096, backend=backend)
+    assert bool(t.overflow) and int(t.max_count()) == 100
+    assert torch.equal(t.index, torch.arange(16).expand(10, 16).to(device))
+    bad = src[:3].clone()
+    bad[1, 0] = float("nan")
+    assert bool(query_cell_table(table, bad, 128, 4096, backend=backend).overflow)  # never silent
+    with pytest.raises(ValueError, match="query_batch"):
+        query_cell_table(table, src, 16, 64, query_batch=torch.zeros(100, dtype=torch.int64, device=device))
+    with pytest.raises(ValueError, match="source"):
+        SortedCellTable.build(torch.tensor([[0.0, float("inf")]]), 0.1)
+    empty = SortedCellTable.build(torch.zeros(0, 3, device=device), 0.5)
+    t = query_cell_table(empty, src[:4], 8, 64, backend=backend)
+    assert table_lists(t) == [[]] * 4
+
+
+def test_nonfinite_points_on_a_periodic_axis_overflow(device, backend):
+    box = PeriodicBox((0.0, 0.0), (1.0, 1.0), (True, False))
+    x = torch.rand(20, 2, generator=torch.Generator().manual_seed(16)).to(device)
+    bad = x.clone()
+    bad[3, 0] = float("nan")  # periodic axis: no bounds check catches it
+    assert bool(find_neighbors(x, bad, 0.3, 32, 512, backend=backend, box=box).overflow)
+    assert bool(find_neighbors(bad, x, 0.3, 32, 512, backend=backend, box=box).overflow)
+    active = torch.ones(20, dtype=torch.bool, device=device)
+    active[3] = False  # an inactive point may hold anything
+    t = find_neighbors(bad, bad, 0.3, 32, 512, backend=backend, box=box, query_active=active, source_active=active)
+    assert not bool(t.overflow)

@@ -95,15 +95,18 @@ def _get(kind: str, loader):
 
 def cpu_extension():
     """The compiled CPU module, or ``None`` (pure torch)."""
-    # std::thread parallelism (see neighbors_cpu.cpp for why not OpenMP).
-    return _get("cpu", lambda: _load("cpu", _CPU_SOURCES, extra_cflags=["-O3", "-pthread"], extra_ldflags=["-pthread"]))
+    # std::thread parallelism (see neighbors_cpu.cpp for why not OpenMP); no fused multiply-add,
+    # so that squared distances round exactly as torch's separate multiply and add.
+    flags = ["-O3", "-pthread", "-ffp-contract=off"]
+    return _get("cpu", lambda: _load("cpu", _CPU_SOURCES, extra_cflags=flags, extra_ldflags=["-pthread"]))
 
 
 def cuda_extension():
     """The compiled CUDA module, or ``None`` (no CUDA, or it could not be built)."""
     if not torch.cuda.is_available():
         return None
-    return _get("cuda", lambda: _load("cuda", _CUDA_SOURCES, extra_cuda_cflags=["-O3"]))
+    # --fmad=false: squared distances round as torch's separate multiply and add.
+    return _get("cuda", lambda: _load("cuda", _CUDA_SOURCES, extra_cuda_cflags=["-O3", "--fmad=false"]))
 
 
 def backend_for(device: torch.device) -> str:

@@ -14,13 +14,18 @@ what lets the step run under CUDA graphs and ``torch.compile``:
 
 The algorithm (hash grid with cell size = radius):
 
-1. cell coordinates ``c = floor((x - lo) / radius)`` on a grid that spans all points with
-   a margin of one cell; linear key ``key = batch * n_cells + linear(c)``, x fastest;
-2. sources sorted by key;
+1. cell coordinates ``c = floor((x - lo) / cell)`` (float64) on a grid that spans all
+   points with a margin of one cell (open axes, ``cell = radius``) or the periodic box
+   (periodic axes, ``floor(L / radius) >= 3`` cells, wrapped); linear key
+   ``key = batch * n_cells + linear(c)``, x fastest;
+2. sources sorted by key (:class:`SortedCellTable`; a static boundary is sorted once and
+   queried with :func:`query_cell_table`);
 3. for each query, the ``3^(dim-1)`` runs of cells that are contiguous in key order
-   (the three x-neighbours of each (y, z) offset) are found by ``searchsorted``;
+   (the three x-neighbours of each (y, z) offset; two slices where a periodic x run
+   crosses the seam) are found by ``searchsorted``;
 4. each run's points are enumerated into ``candidate_capacity / 3^(dim-1)`` slots,
-   filtered by distance and compacted into the ``K`` slots.
+   filtered by (minimum-image, see :class:`PeriodicBox`) distance and compacted into the
+   ``K`` slots.
 
 Everything is tensor code: no ``.item()`` or host synchronisation, so it is safe inside
 a captured step. Limits: the grid must have fewer than ``2**62`` cells in total
@@ -44,13 +49,18 @@ _MAX_CELLS = float(2**62)
 
 @dataclasses.dataclass(frozen=True)
 class NeighborTable:
-    """Result of a neighbour query; see the module docstring for the layout."""
+    """Result of a neighbour query; see the module docstring for the layout.
+
+    ``box``: the :class:`PeriodicBox` the table was built with (``None``: open space);
+    :mod:`torchsph.pairs` then uses minimum-image displacements by default.
+    """
 
     index: torch.Tensor
     count: torch.Tensor
     overflow: torch.Tensor
     max_candidates: torch.Tensor
     num_sources: int
+    box: PeriodicBox | None = None
 
     @property
     def capacity(self) -> int:
@@ -85,6 +95,119 @@ def squared_norm(d: torch.Tensor) -> torch.Tensor:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class PeriodicBox:
+    """An axis-aligned box ``[lo, hi)`` whose ``periodic`` axes wrap around.
+
+    Only the periodic axes matter for neighbour search; the others are open (their
+    ``lo``/``hi`` are kept for the caller, e.g. the simulator's domain box).
+
+    Convention (identical in every backend and in :mod:`torchsph.pairs`): a displacement
+    component ``d = x_q - x_s`` on a periodic axis of length ``L = hi - lo`` (computed in
+    float64, then rounded to the position dtype, as is ``L / 2``) is shifted by ``-L`` when
+    ``d > L / 2`` and by ``+L`` when ``d < -L / 2``, twice. That is the minimum image for
+    positions up to ``L / 2`` outside the box; the simulator wraps positions back into
+    ``[lo, hi)`` after every step.
+
+    Requirement: every periodic axis holds ``floor(L / radius) >= 3`` cells of size
+    ``L / floor(L / radius) >= radius`` (so ``L >= 3 * radius``): the ``3^dim`` cell stencil
+    then never visits a cell twice and a neighbour across the seam is found exactly once.
+    :meth:`cells` raises ``ValueError`` otherwise.
+
+    Attributes:
+        lo, hi: corners in m, length ``dim`` each, ``hi > lo`` on periodic axes.
+        periodic: ``dim`` flags.
+    """
+
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    periodic: tuple[bool, ...]
+
+    def __post_init__(self) -> None:
+        lo = tuple(float(v) for v in self.lo)
+        hi = tuple(float(v) for v in self.hi)
+        periodic = tuple(bool(p) for p in self.periodic)
+        if not (len(lo) == len(hi) == len(periodic)) or len(lo) not in (2, 3):
+            raise ValueError(
+                f"box lo, hi and periodic must have the same length 2 or 3, got {self.lo!r}, {self.hi!r}, "
+                f"{self.periodic!r}"
+            )
+        for a, p in enumerate(periodic):
+            if p and not (math.isfinite(lo[a]) and math.isfinite(hi[a]) and hi[a] > lo[a]):
+                raise ValueError(f"periodic box axis {a} needs finite lo < hi, got lo={lo[a]!r}, hi={hi[a]!r}")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        object.__setattr__(self, "periodic", periodic)
+
+    @property
+    def dim(self) -> int:
+        return len(self.lo)
+
+    @property
+    def lengths(self) -> tuple[float, ...]:
+        """Period ``hi - lo`` per axis in m; 0.0 on open axes."""
+        return tuple(h - lo if p else 0.0 for lo, h, p in zip(self.lo, self.hi, self.periodic))
+
+    def cells(self, radius: float) -> tuple[int, ...]:
+        """Cells per periodic axis ``floor(L / radius)`` (0 on open axes); raises below 3."""
+        out = []
+        for a, length in enumerate(self.lengths):
+            n = int(math.floor(length / radius)) if length > 0 else 0
+            if length > 0 and n < 3:
+                raise ValueError(
+                    f"box: periodic axis {a} has length {length:g} m < 3 * radius ({3 * radius:g} m); a periodic "
+                    f"axis needs at least 3 cells of size >= radius"
+                )
+            out.append(n)
+        return tuple(out)
+
+    def op_args(self, radius: float, dim: int) -> tuple[list[float], list[float]]:
+        """``(periodic_lo, periodic_length)`` lists of the op (validated against ``radius``)."""
+        if self.dim != dim:
+            raise ValueError(f"box has {self.dim} axes but the points have dim {dim}")
+        self.cells(radius)
+        return list(self.lo), list(self.lengths)
+
+    def wrap(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` ``(N, dim)`` with periodic coordinates mapped into ``[lo, hi)`` (differentiable)."""
+        return wrap_positions(x, self.lo, self.lengths)
+
+
+def minimum_image(d: torch.Tensor, lengths) -> torch.Tensor:
+    """Minimum-image displacements ``(..., dim)`` for periods ``lengths`` (0 = open axis).
+
+    The shift rule of :class:`PeriodicBox` (twice: ``d > L/2 -> d - L``, ``d < -L/2 ->
+    d + L``), in the dtype of ``d``; differentiable (the shifts are constants).
+    """
+    if lengths is None or not any(lengths):
+        return d
+    cols = []
+    for a, length in enumerate(lengths):
+        da = d[..., a]
+        if length > 0:
+            half = 0.5 * length
+            for _ in range(2):
+                da = torch.where(da > half, da - length, torch.where(da < -half, da + length, da))
+        cols.append(da)
+    return torch.stack(cols, -1)
+
+
+def wrap_positions(x: torch.Tensor, lo, lengths) -> torch.Tensor:
+    """Map periodic coordinates of ``x`` ``(N, dim)`` into ``[lo, lo + L)`` (0 = open axis)."""
+    if lengths is None or not any(lengths):
+        return x
+    cols = []
+    for a, length in enumerate(lengths):
+        xa = x[:, a]
+        if length > 0:
+            shift = torch.floor((xa.detach().to(torch.float64) - lo[a]) / length)
+            xa = xa - (shift * length).to(xa.dtype)
+            # Rounding can leave a point at lo + L (or just below lo): fold it once more.
+            xa = torch.where(xa >= lo[a] + length, xa - length, torch.where(xa < lo[a], xa + length, xa))
+        cols.append(xa)
+    return torch.stack(cols, -1)
+
+
 def _empty_table(nq: int, ns: int, capacity: int, device) -> NeighborTable:
     return NeighborTable(
         index=torch.full((nq, capacity), ns, dtype=torch.int64, device=device),
@@ -96,12 +219,249 @@ def _empty_table(nq: int, ns: int, capacity: int, device) -> NeighborTable:
 
 
 def _masked_bounds(x: torch.Tensor, active: torch.Tensor | None):
+    x = x.to(torch.float64)
     if active is None:
         return x.min(0).values, x.max(0).values
-    big = torch.finfo(x.dtype).max
-    lo = torch.where(active[:, None], x, torch.full_like(x, big)).min(0).values
-    hi = torch.where(active[:, None], x, torch.full_like(x, -big)).max(0).values
+    lo = torch.where(active[:, None], x, torch.full_like(x, math.inf)).min(0).values
+    hi = torch.where(active[:, None], x, torch.full_like(x, -math.inf)).max(0).values
     return lo, hi
+
+
+def _grid(lo: torch.Tensor, hi: torch.Tensor, radius: float, periodic_lo, periodic_length):
+    """Grid ``(3, dim)`` float64 rows ``(lo, cell size, cells)`` and a ``bad`` flag.
+
+    Open axes: cells of size ``radius`` over ``[lo, hi]`` (float64 bounds of the points)
+    with one cell of margin on each side (at least 3 cells). Periodic axes: the box's
+    ``floor(L / radius)`` cells from its ``lo``. ``bad``: non-finite bounds on an open axis.
+    """
+    dim = lo.shape[0]
+    lengths = periodic_length or [0.0] * dim
+    open_axes = [a for a in range(dim) if not lengths[a] > 0]
+    finite = torch.isfinite(lo[open_axes]).all() & torch.isfinite(hi[open_axes]).all()
+    lo = torch.where(torch.isfinite(lo), lo, torch.zeros_like(lo)) - radius
+    hi = torch.where(torch.isfinite(hi), hi, torch.zeros_like(hi))
+    dims = (torch.floor((hi - lo) / radius) + 2).clamp(min=3, max=4.0e18)
+    rows = [[], [], []]
+    for a in range(dim):
+        if lengths[a] > 0:
+            n = math.floor(lengths[a] / radius)
+            vals = (float(periodic_lo[a]), lengths[a] / n, float(n))
+            for r, v in zip(rows, vals):
+                r.append(torch.full((), v, dtype=torch.float64, device=lo.device))
+        else:
+            rows[0].append(lo[a])
+            rows[1].append(torch.full((), radius, dtype=torch.float64, device=lo.device))
+            rows[2].append(dims[a])
+    return torch.stack([torch.stack(r) for r in rows]), ~finite
+
+
+def _cells(x: torch.Tensor, grid: torch.Tensor, periodic_length) -> torch.Tensor:
+    """``(N, dim)`` int64 cell coordinates of ``x`` on ``grid``: wrapped on periodic axes,
+    clamped into ``[1, cells - 2]`` on open ones (the same float64 formula in every backend)."""
+    c = torch.floor((x.detach().to(torch.float64) - grid[0]) / grid[1]).to(torch.int64)
+    dims = grid[2].to(torch.int64)
+    clamped = torch.minimum(c.clamp(min=1), dims - 2)
+    if periodic_length is None or not any(periodic_length):
+        return clamped
+    cols = [torch.remainder(c[:, a], dims[a]) if v > 0 else clamped[:, a] for a, v in enumerate(periodic_length)]
+    return torch.stack(cols, 1)
+
+
+def _strides(grid: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+    dims = grid[2].to(torch.int64)
+    strides = [torch.ones((), dtype=torch.int64, device=grid.device)]
+    for a in range(grid.shape[1] - 1):
+        strides.append(strides[-1] * dims[a])
+    return strides, strides[-1] * dims[-1]
+
+
+def _keys(c: torch.Tensor, strides, n_cells, batch: torch.Tensor | None) -> torch.Tensor:
+    k = c[..., 0].clone()
+    for a in range(1, c.shape[-1]):
+        k = k + c[..., a] * strides[a]
+    if batch is not None:
+        k = k + batch * n_cells
+    return k
+
+
+_INACTIVE_KEY = torch.iinfo(torch.int64).max
+
+
+@dataclasses.dataclass(frozen=True)
+class SortedCellTable:
+    """Sources hashed into a cell grid and sorted by cell key, ready for queries.
+
+    The fluid search builds one per call; a static boundary is hashed once
+    (:meth:`build`) and queried every step with :func:`query_cell_table`, which gives the
+    same tables as :func:`find_neighbors` (``max_candidates`` may differ: the grids differ).
+
+    Attributes:
+        sorted_keys: ``(Ns,)`` int64 keys ``batch * n_cells + cell``, ascending (inactive
+            sources last with key ``2**63 - 1``).
+        perm: ``(Ns,)`` int64 source index of each sorted position (stable: equal keys
+            keep index order).
+        sorted_positions: ``(Ns, dim)`` source positions in sorted order (m).
+        grid: ``(3, dim)`` float64 rows: grid origin (m), cell size (m), cells per axis.
+        radius: search radius in m.
+        periodic_lo, periodic_length: the periodic box as op arguments (or ``None``).
+        batched: whether the sources carry scene ids (queries must then carry them too).
+    """
+
+    sorted_keys: torch.Tensor
+    perm: torch.Tensor
+    sorted_positions: torch.Tensor
+    grid: torch.Tensor
+    radius: float
+    periodic_lo: list[float] | None
+    periodic_length: list[float] | None
+    batched: bool
+
+    @property
+    def num_sources(self) -> int:
+        return self.perm.shape[0]
+
+    @staticmethod
+    def build(
+        source: torch.Tensor,
+        radius: float,
+        source_batch: torch.Tensor | None = None,
+        source_active: torch.Tensor | None = None,
+        box: PeriodicBox | None = None,
+    ) -> SortedCellTable:
+        """Hash and sort ``source`` ``(Ns, dim)`` once (synchronises: call outside the step).
+
+        The grid spans the active sources with one cell of margin; queries outside it are
+        clamped to its border cells, which holds every source they can reach.
+        Raises ``ValueError`` for non-finite sources or a grid of more than ``2**62`` cells.
+        """
+        if not radius > 0:
+            raise ValueError(f"radius must be > 0, got {radius!r}")
+        source = source.detach()
+        ns, dim = source.shape
+        plo, plen = (None, None) if box is None else box.op_args(radius, dim)
+        if ns == 0:
+            lo = hi = torch.zeros(dim, dtype=torch.float64, device=source.device)
+        else:
+            lo, hi = _masked_bounds(source, source_active)
+        grid, bad = _grid(lo, hi, radius, plo, plen)
+        n_batches = 1 if source_batch is None or ns == 0 else int(source_batch.max()) + 1
+        if ns and (bool(bad) or float(grid[2].prod()) * n_batches > _MAX_CELLS):
+            raise ValueError("source: positions must be finite and span fewer than 2**62 cells of size radius")
+        keys, perm, sorted_source = _sort_sources(source, grid, plen, source_batch, source_active)
+        return SortedCellTable(keys, perm, sorted_source, grid, float(radius), plo, plen, source_batch is not None)
+
+    def to(self, device=None, dtype=None) -> SortedCellTable:
+        """A copy on ``device`` with positions in ``dtype`` (keys and grid unchanged)."""
+        return dataclasses.replace(
+            self,
+            sorted_keys=self.sorted_keys.to(device),
+            perm=self.perm.to(device),
+            sorted_positions=self.sorted_positions.to(device=device, dtype=dtype),
+            grid=self.grid.to(device),
+        )
+
+
+def _sort_sources(source, grid, periodic_length, source_batch, source_active):
+    strides, n_cells = _strides(grid)
+    skey = _keys(_cells(source, grid, periodic_length), strides, n_cells, source_batch)
+    if source_active is not None:
+        skey = torch.where(source_active, skey, torch.full_like(skey, _INACTIVE_KEY))
+    sorted_keys, perm = torch.sort(skey, stable=True)
+    return sorted_keys, perm, source.detach()[perm]
+
+
+def _query_sorted(
+    query: torch.Tensor,
+    sorted_keys: torch.Tensor,
+    perm: torch.Tensor,
+    sorted_source: torch.Tensor,
+    grid: torch.Tensor,
+    radius: float,
+    capacity: int,
+    candidate_capacity: int,
+    periodic_length,
+    query_batch: torch.Tensor | None,
+    query_active: torch.Tensor | None,
+    chunk_size: int,
+):
+    """Queries against sorted sources; returns ``(index, count, max_candidates, overflow)``.
+
+    For each query, the ``3^(dim-1)`` runs of cells ``x-1 .. x+1`` (contiguous in key
+    order; on a periodic x axis a run that crosses the seam is two slices) are found by
+    ``searchsorted``, their points enumerated into ``candidate_capacity / 3^(dim-1)`` slots
+    per run, filtered by distance and compacted into the ``K`` slots.
+    """
+    nq, dim = query.shape
+    ns = perm.shape[0]
+    device = query.device
+    strides, n_cells = _strides(grid)
+    dims = grid[2].to(torch.int64)
+    x_periodic = periodic_length is not None and periodic_length[0] > 0
+    offsets = torch.tensor(
+        list(itertools.product((-1, 0, 1), repeat=dim - 1)), dtype=torch.int64, device=device
+    ).reshape(-1, dim - 1)  # (R, dim-1): offsets in y (and z); x is covered by the run
+    n_runs = offsets.shape[0]
+    per_run = max(1, -(-candidate_capacity // n_runs))
+    r2 = radius * radius
+    slots = torch.arange(per_run, device=device)
+    sorted_source = torch.cat([sorted_source, sorted_source.new_zeros(1, dim)])
+    perm_ext = torch.cat([perm, perm.new_full((1,), ns)])  # the padding position maps to the sentinel
+    out_index, out_count, out_cand = [], [], []
+    for start in range(0, nq, chunk_size):
+        q = query[start : start + chunk_size]
+        n = q.shape[0]
+        cq = _cells(q, grid, periodic_length)
+        qb = None if query_batch is None else query_batch[start : start + chunk_size, None]
+        c = cq[:, None, :].repeat(1, n_runs, 1)  # (n, R, dim)
+        c[:, :, 1:] += offsets
+        if periodic_length is not None:
+            for a in range(1, dim):
+                if periodic_length[a] > 0:
+                    c[:, :, a] = torch.remainder(c[:, :, a], dims[a])
+        c0 = c[:, :, 0].clone()
+        c[:, :, 0] = 0
+        base = _keys(c, strides, n_cells, qb)  # (n, R) key of cell x = 0 of each run
+        if x_periodic:  # [max(c0-1, 0), min(c0+1, n0-1)] plus the cell across the seam
+            a1, b1 = (c0 - 1).clamp(min=0), torch.minimum(c0 + 1, dims[0] - 1)
+            seam = torch.where(c0 == 0, dims[0] - 1, torch.zeros_like(c0))
+            has2 = (c0 == 0) | (c0 == dims[0] - 1)
+        else:
+            a1, b1 = c0 - 1, c0 + 1
+        first = torch.searchsorted(sorted_keys, base + a1)
+        length = torch.searchsorted(sorted_keys, base + b1, right=True) - first  # (n, R)
+        pos = first[:, :, None] + slots  # (n, R, per_run) positions in sorted order
+        total = length
+        if x_periodic:
+            first2 = torch.searchsorted(sorted_keys, base + seam)
+            length2 = torch.where(has2, torch.searchsorted(sorted_keys, base + seam, right=True) - first2, 0)
+            total = length + length2
+            pos = torch.where(slots < length[:, :, None], pos, first2[:, :, None] + slots - length[:, :, None])
+        valid = slots < total[:, :, None]
+        pos = torch.where(valid, pos, ns).view(n, -1)  # ns: the zero row, masked below
+        d = minimum_image(q[:, None, :] - sorted_source[pos], periodic_length)
+        within = valid.view(n, -1) & (squared_norm(d) < r2)
+        if query_active is not None:
+            within = within & query_active[start : start + chunk_size, None]
+        count = within.sum(1)
+        slot = within.cumsum(1) - 1
+        keep = within & (slot < capacity)
+        table = torch.full((n, capacity + 1), ns, dtype=torch.int64, device=device)
+        table.scatter_(1, torch.where(keep, slot, capacity), torch.where(keep, pos, ns))
+        out_index.append(perm_ext[table[:, :capacity]].sort(dim=1).values)
+        out_count.append(count)
+        out_cand.append(total.max() * n_runs)
+    count = torch.cat(out_count)
+    max_cand = torch.stack(out_cand).max()
+    overflow = (count.max() > capacity) | (max_cand > candidate_capacity)
+    return torch.cat(out_index), count, max_cand, overflow
+
+
+def _nonfinite_points(x: torch.Tensor, active: torch.Tensor | None) -> torch.Tensor:
+    """0-dim bool: any active point of ``x`` ``(N, dim)`` has a non-finite coordinate."""
+    bad = ~torch.isfinite(x).all(1)
+    if active is not None:
+        bad = bad & active
+    return bad.any()
 
 
 def neighbors_torch(
@@ -115,6 +475,8 @@ def neighbors_torch(
     query_active: torch.Tensor | None = None,
     source_active: torch.Tensor | None = None,
     chunk_size: int = 2048,
+    periodic_lo: list[float] | None = None,
+    periodic_length: list[float] | None = None,
 ) -> NeighborTable:
     """Pure-torch neighbour table; the reference every backend is tested against.
 
@@ -122,7 +484,8 @@ def neighbors_torch(
         query: ``(Nq, dim)`` positions.
         source: ``(Ns, dim)`` positions (may be the same tensor as ``query``; a point is
             then its own neighbour).
-        radius: search radius (same unit as positions); pairs with ``|x_q - x_s| < radius``.
+        radius: search radius (same unit as positions); pairs with ``|x_q - x_s| < radius``
+            (minimum-image distance on periodic axes).
         capacity: ``K``, slots per query.
         candidate_capacity: slots for candidates (points in the ``3^dim`` surrounding
             cells) per query, split evenly over the ``3^(dim-1)`` runs of three cells;
@@ -133,107 +496,76 @@ def neighbors_torch(
             neighbours and are nobody's neighbour.
         chunk_size: queries processed at once (bounds memory to about
             ``chunk_size * candidate_capacity`` entries per temporary).
+        periodic_lo, periodic_length: ``dim`` floats each, the periodic box
+            (:meth:`PeriodicBox.op_args`; length 0 = open axis), or ``None``.
 
     Returns:
         :class:`NeighborTable`.
     """
     nq, dim = query.shape
     ns = source.shape[0]
-    device = query.device
     if (query_batch is None) != (source_batch is None):
         raise ValueError("query_batch and source_batch must be given together")
     if nq == 0 or ns == 0:
-        return _empty_table(nq, ns, capacity, device)
-    query = query.detach()
-    source = source.detach()
-
-    # Grid over all active points with a one-cell margin on each side, so that the
-    # neighbour cells c-1 and c+1 of every point exist and keys never wrap across rows.
+        return _empty_table(nq, ns, capacity, query.device)
+    # Grid over all active points with a one-cell margin on each side (open axes), so that
+    # the neighbour cells c-1 and c+1 of every point exist and keys never wrap across rows.
     qlo, qhi = _masked_bounds(query, query_active)
     slo, shi = _masked_bounds(source, source_active)
-    lo = torch.minimum(qlo, slo)
-    hi = torch.maximum(qhi, shi)
-    finite = torch.isfinite(lo).all() & torch.isfinite(hi).all()
-    lo = torch.where(torch.isfinite(lo), lo, torch.zeros_like(lo)) - radius
-    hi = torch.where(torch.isfinite(hi), hi, torch.zeros_like(hi))
-    dims = torch.floor((hi - lo) / radius).to(torch.int64) + 2  # (dim,)
-    dims = dims.clamp(min=3)
-
-    def cells(x):
-        c = torch.floor((x - lo) / radius).to(torch.int64)
-        return torch.minimum(c.clamp(min=1), dims - 2)
-
-    strides = [torch.ones((), dtype=torch.int64, device=device)]
-    for a in range(dim - 1):
-        strides.append(strides[-1] * dims[a])
-    n_cells = strides[-1] * dims[dim - 1]
-    n_batches = torch.ones((), dtype=torch.int64, device=device)
+    grid, bad = _grid(torch.minimum(qlo, slo), torch.maximum(qhi, shi), radius, periodic_lo, periodic_length)
+    strides, n_cells = _strides(grid)
+    n_batches = torch.ones((), dtype=torch.int64, device=query.device)
     if source_batch is not None:
         n_batches = torch.maximum(source_batch.max(), query_batch.max()) + 1
     too_big = (n_cells.to(torch.float64) * n_batches.to(torch.float64)) > _MAX_CELLS
-    too_big = too_big | ~finite
-
-    def keys(c, b):
-        k = c[:, 0].clone()
-        for a in range(1, dim):
-            k = k + c[:, a] * strides[a]
-        if b is not None:
-            k = k + b * n_cells
-        return k
-
-    inactive_key = torch.iinfo(torch.int64).max
-    skey = keys(cells(source), source_batch)
-    if source_active is not None:
-        skey = torch.where(source_active, skey, torch.full_like(skey, inactive_key))
-    sorted_keys, perm = torch.sort(skey, stable=True)
-    # Sources in cell order: a run of cells is a contiguous slice, so candidate gathers
-    # are local in memory and only the survivors need mapping back through ``perm``.
-    sorted_source = torch.cat([source[perm], source.new_zeros(1, dim)])
-
-    offsets = torch.tensor(
-        list(itertools.product((-1, 0, 1), repeat=dim - 1)), dtype=torch.int64, device=device
-    ).reshape(-1, dim - 1)  # (R, dim-1): offsets in y (and z); x is covered by the run
-    n_runs = offsets.shape[0]
-    # Candidate slots are split evenly over the runs: run r of query i occupies
-    # slots [r * per_run, (r + 1) * per_run).
-    per_run = max(1, -(-candidate_capacity // n_runs))
-    r2 = radius * radius
-    slots = torch.arange(per_run, device=device)
-    perm_ext = torch.cat([perm, perm.new_full((1,), ns)])  # the padding position maps to the sentinel
-    out_index, out_count, out_cand = [], [], []
-    for start in range(0, nq, chunk_size):
-        q = query[start : start + chunk_size]
-        cq = cells(q)
-        qb = None if query_batch is None else query_batch[start : start + chunk_size]
-        c_lo = cq[:, None, :].repeat(1, n_runs, 1)
-        c_lo[:, :, 1:] += offsets
-        c_lo[:, :, 0] -= 1
-        k_lo = keys(c_lo.reshape(-1, dim), None if qb is None else qb.repeat_interleave(n_runs)).view(-1, n_runs)
-        first = torch.searchsorted(sorted_keys, k_lo)
-        last = torch.searchsorted(sorted_keys, k_lo + 2, right=True)  # +2: cells x-1 .. x+1
-        length = last - first  # (n, R)
-        n = q.shape[0]
-        pos = first[:, :, None] + slots  # (n, R, per_run) positions in sorted order
-        valid = slots < length[:, :, None]
-        pos = torch.where(valid, pos, ns).view(n, -1)  # ns: the zero row, masked below
-        d = q[:, None, :] - sorted_source[pos]
-        within = valid.view(n, -1) & (squared_norm(d) < r2)
-        if query_active is not None:
-            within = within & query_active[start : start + chunk_size, None]
-        count = within.sum(1)
-        slot = within.cumsum(1) - 1
-        keep = within & (slot < capacity)
-        table = torch.full((n, capacity + 1), ns, dtype=torch.int64, device=device)
-        table.scatter_(1, torch.where(keep, slot, capacity), torch.where(keep, pos, ns))
-        out_index.append(perm_ext[table[:, :capacity]].sort(dim=1).values)
-        out_count.append(count)
-        out_cand.append(length.max() * n_runs)
-    count = torch.cat(out_count)
-    max_cand = torch.stack(out_cand).max()
-    overflow = (count.max() > capacity) | (max_cand > candidate_capacity) | too_big
-    return NeighborTable(
-        index=torch.cat(out_index), count=count, overflow=overflow, max_candidates=max_cand, num_sources=ns
+    too_big = too_big | bad | _nonfinite_points(query, query_active) | _nonfinite_points(source, source_active)
+    keys, perm, sorted_source = _sort_sources(source, grid, periodic_length, source_batch, source_active)
+    index, count, max_cand, overflow = _query_sorted(
+        query.detach(),
+        keys,
+        perm,
+        sorted_source,
+        grid,
+        radius,
+        capacity,
+        candidate_capacity,
+        periodic_length,
+        query_batch,
+        query_active,
+        chunk_size,
     )
+    return NeighborTable(index=index, count=count, overflow=overflow | too_big, max_candidates=max_cand, num_sources=ns)
+
+
+def query_cell_table_torch(
+    table: SortedCellTable,
+    query: torch.Tensor,
+    capacity: int,
+    candidate_capacity: int,
+    query_batch: torch.Tensor | None = None,
+    query_active: torch.Tensor | None = None,
+    chunk_size: int = 2048,
+):
+    """Pure-torch query of a prebuilt :class:`SortedCellTable`; op outputs as a tuple."""
+    ns = table.num_sources
+    if query.shape[0] == 0 or ns == 0:
+        t = _empty_table(query.shape[0], ns, capacity, query.device)
+        return t.index, t.count, t.max_candidates, t.overflow
+    index, count, max_cand, overflow = _query_sorted(
+        query.detach(),
+        table.sorted_keys,
+        table.perm,
+        table.sorted_positions.to(query.dtype),
+        table.grid,
+        table.radius,
+        capacity,
+        candidate_capacity,
+        table.periodic_length,
+        query_batch,
+        query_active,
+        chunk_size,
+    )
+    return index, count, max_cand, overflow | _nonfinite_points(query, query_active)
 
 
 def neighbors_brute_force(
@@ -244,9 +576,11 @@ def neighbors_brute_force(
     source_batch: torch.Tensor | None = None,
     query_active: torch.Tensor | None = None,
     source_active: torch.Tensor | None = None,
+    box: PeriodicBox | None = None,
 ) -> list[list[int]]:
     """O(Nq * Ns) reference: sorted neighbour lists per query (for tests)."""
-    d2 = squared_norm(query[:, None, :] - source[None, :, :])
+    d = query[:, None, :] - source[None, :, :]
+    d2 = squared_norm(minimum_image(d, None if box is None else box.lengths))
     ok = d2 < radius * radius
     if query_batch is not None:
         ok &= query_batch[:, None] == source_batch[None, :]
@@ -280,6 +614,11 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     return backend
 
 
+def _check_capacities(capacity, candidate_capacity) -> None:
+    if capacity < 1 or candidate_capacity < 1:
+        raise ValueError(f"capacity and candidate_capacity must be >= 1, got {capacity}, {candidate_capacity}")
+
+
 def find_neighbors(
     query,
     source,
@@ -291,22 +630,25 @@ def find_neighbors(
     source_batch=None,
     query_active=None,
     source_active=None,
+    box: PeriodicBox | None = None,
 ) -> NeighborTable:
     """The one entry point every caller uses: the ``torchsph::neighbors`` op as a table.
 
     ``backend``: ``"auto"`` (compiled kernel where available, else torch), ``"torch"``
-    or ``"compiled"``. Arguments as in :func:`neighbors_torch`.
+    or ``"compiled"``. ``box``: optional :class:`PeriodicBox` (minimum-image distances on
+    its periodic axes; raises ``ValueError`` when an axis is shorter than ``3 * radius``).
+    Other arguments as in :func:`neighbors_torch`.
     """
     from .ops import neighbors_op
 
     if not radius > 0:
         raise ValueError(f"radius must be > 0, got {radius!r}")
-    if capacity < 1 or candidate_capacity < 1:
-        raise ValueError(f"capacity and candidate_capacity must be >= 1, got {capacity}, {candidate_capacity}")
+    _check_capacities(capacity, candidate_capacity)
     if (query_batch is None) != (source_batch is None):
         raise ValueError("query_batch and source_batch must be given together")
     if query.shape[1] != source.shape[1]:
         raise ValueError(f"query and source must have the same dim, got {query.shape[1]} and {source.shape[1]}")
+    plo, plen = (None, None) if box is None else box.op_args(float(radius), query.shape[1])
     backend = resolve_backend(backend, query.device)
     index, count, max_cand, overflow = neighbors_op(
         query.detach(),
@@ -318,10 +660,58 @@ def find_neighbors(
         source_batch,
         query_active,
         source_active,
+        plo,
+        plen,
         backend,
     )
     return NeighborTable(
-        index=index, count=count, overflow=overflow, max_candidates=max_cand, num_sources=source.shape[0]
+        index=index, count=count, overflow=overflow, max_candidates=max_cand, num_sources=source.shape[0], box=box
+    )
+
+
+def query_cell_table(
+    table: SortedCellTable,
+    query: torch.Tensor,
+    capacity: int,
+    candidate_capacity: int,
+    backend: str = "auto",
+    query_batch: torch.Tensor | None = None,
+    query_active: torch.Tensor | None = None,
+    box: PeriodicBox | None = None,
+) -> NeighborTable:
+    """Neighbours of ``query`` ``(Nq, dim)`` among the prebuilt ``table``'s sources.
+
+    Same output as :func:`find_neighbors` with the table's sources (through the
+    ``torchsph::neighbors_in_table`` op). ``query_batch`` is required exactly when the
+    table was built with ``source_batch``; ``box`` is only recorded on the result (the
+    table's own periodic box is used for the search).
+    """
+    from .ops import neighbors_in_table_op
+
+    _check_capacities(capacity, candidate_capacity)
+    if (query_batch is not None) != table.batched:
+        raise ValueError("query_batch must be given exactly when the table was built with source_batch")
+    if query.shape[1] != table.sorted_positions.shape[1]:
+        raise ValueError(
+            f"query has dim {query.shape[1]} but the table's sources have dim {table.sorted_positions.shape[1]}"
+        )
+    backend = resolve_backend(backend, query.device)
+    index, count, max_cand, overflow = neighbors_in_table_op(
+        query.detach(),
+        table.sorted_keys,
+        table.perm,
+        table.sorted_positions,
+        table.grid,
+        table.radius,
+        int(capacity),
+        int(candidate_capacity),
+        query_batch,
+        query_active,
+        table.periodic_length,
+        backend,
+    )
+    return NeighborTable(
+        index=index, count=count, overflow=overflow, max_candidates=max_cand, num_sources=table.num_sources, box=box
     )
 
 
@@ -336,17 +726,38 @@ class NeighborSearch:
     step reported ``overflow``; the step is then recomputed with the larger capacities.
     """
 
-    def __init__(self, radius: float, capacity: int = 64, candidate_capacity: int = 256, backend: str = "auto"):
+    def __init__(
+        self,
+        radius: float,
+        capacity: int = 64,
+        candidate_capacity: int = 256,
+        backend: str = "auto",
+        box: PeriodicBox | None = None,
+    ):
         if not radius > 0:
             raise ValueError(f"radius must be > 0, got {radius!r}")
         self.radius = float(radius)
         self.capacity = int(capacity)
         self.candidate_capacity = int(candidate_capacity)
         self.backend = backend
+        self.box = box
+        if box is not None:
+            box.cells(self.radius)  # validate early
 
     def __call__(self, query, source, **kwargs) -> NeighborTable:
+        kwargs.setdefault("box", self.box)
         return find_neighbors(
             query, source, self.radius, self.capacity, self.candidate_capacity, backend=self.backend, **kwargs
+        )
+
+    def build_static(self, source, source_batch=None, source_active=None) -> SortedCellTable:
+        """Hash static ``source`` points once (:meth:`SortedCellTable.build`, synchronises)."""
+        return SortedCellTable.build(source, self.radius, source_batch, source_active, self.box)
+
+    def query_static(self, table: SortedCellTable, query, query_batch=None, query_active=None) -> NeighborTable:
+        """Query a table from :meth:`build_static` with this search's capacities."""
+        return query_cell_table(
+            table, query, self.capacity, self.candidate_capacity, self.backend, query_batch, query_active, self.box
         )
 
     def fit_needs(self, need_k: int, need_c: int, headroom: float = 1.5) -> bool:

@@ -1,14 +1,18 @@
-"""The ``torchsph::neighbors`` custom op (``torch.library``).
+"""The ``torchsph::neighbors`` and ``torchsph::neighbors_in_table`` custom ops (``torch.library``).
 
-One op, three implementations chosen by its ``backend`` argument and the device:
+Each op has three implementations chosen by its ``backend`` argument and the device:
 
-* ``"torch"``: :func:`torchsph.neighbors.neighbors_torch` (reference, any device);
-* ``"compiled"``: the C++/OpenMP kernel on CPU tensors, the CUDA kernel on CUDA tensors
+* ``"torch"``: :mod:`torchsph.neighbors` (reference, any device);
+* ``"compiled"``: the C++ kernel on CPU tensors, the CUDA kernel on CUDA tensors
   (built lazily, see :mod:`torchsph._extensions`), falling back to torch when unavailable;
 * a fake (meta) implementation, so ``torch.compile`` can trace callers with fixed shapes.
 
-It returns integer indices and counts only (plus the overflow flag): distances are
-recomputed in torch by the caller, so the op needs no backward.
+``neighbors`` hashes the sources on every call; ``neighbors_in_table`` queries sources
+hashed once into a :class:`~torchsph.neighbors.SortedCellTable` (static boundaries).
+Both return integer indices and counts only (plus the overflow flag): distances are
+recomputed in torch by the caller, so the ops need no backward. ``periodic_lo`` and
+``periodic_length`` (``dim`` floats each, length 0 = open axis) describe a periodic box,
+see :class:`~torchsph.neighbors.PeriodicBox`.
 """
 
 from __future__ import annotations
@@ -23,6 +27,36 @@ def _empty(t: Tensor | None) -> Tensor:
     return torch.empty(0) if t is None else t
 
 
+def _periods(dim: int, periodic_length: list[float] | None) -> list[float]:
+    return [0.0] * dim if periodic_length is None else [float(v) for v in periodic_length]
+
+
+def _compiled(query: Tensor, backend: str):
+    """The compiled module for ``query``'s device, or ``None`` (use torch)."""
+    if backend == "compiled":
+        return _extensions.cpu_extension() if query.device.type == "cpu" else _extensions.cuda_extension()
+    if backend != "torch":
+        raise ValueError(f"backend must be 'torch' or 'compiled', got {backend!r}")
+    return None
+
+
+def _run(ext, query: Tensor, name: str, args: tuple):
+    if query.device.type == "cpu":
+        return tuple(getattr(ext, f"{name}_cpu")(*args))
+    with torch.cuda.device(query.device):
+        return tuple(getattr(ext, f"{name}_cuda")(*args, torch.cuda.current_stream().cuda_stream))
+
+
+def _fake_outputs(query: Tensor, capacity: int):
+    nq = query.shape[0]
+    return (
+        query.new_empty((nq, capacity), dtype=torch.int64),
+        query.new_empty((nq,), dtype=torch.int64),
+        query.new_empty((), dtype=torch.int64),
+        query.new_empty((), dtype=torch.bool),
+    )
+
+
 @torch.library.custom_op("torchsph::neighbors", mutates_args=())
 def neighbors_op(
     query: Tensor,
@@ -34,28 +68,28 @@ def neighbors_op(
     source_batch: Tensor | None,
     query_active: Tensor | None,
     source_active: Tensor | None,
+    periodic_lo: list[float] | None,
+    periodic_length: list[float] | None,
     backend: str,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Returns ``(index (Nq, K) int64, count (Nq,) int64, max_candidates () int64, overflow () bool)``."""
-    if backend == "compiled":
-        ext = _extensions.cpu_extension() if query.device.type == "cpu" else _extensions.cuda_extension()
-        if ext is not None:
-            args = (
-                query.detach(),
-                source.detach(),
-                float(radius),
-                int(capacity),
-                _empty(query_batch),
-                _empty(source_batch),
-                _empty(query_active),
-                _empty(source_active),
-            )
-            if query.device.type == "cpu":
-                return tuple(ext.neighbors_cpu(*args))
-            with torch.cuda.device(query.device):
-                return tuple(ext.neighbors_cuda(*args, torch.cuda.current_stream().cuda_stream))
-    elif backend != "torch":
-        raise ValueError(f"backend must be 'torch' or 'compiled', got {backend!r}")
+    ext = _compiled(query, backend)
+    if ext is not None:
+        dim = query.shape[1]
+        plo = [0.0] * dim if periodic_lo is None else [float(v) for v in periodic_lo]
+        args = (
+            query.detach(),
+            source.detach(),
+            float(radius),
+            int(capacity),
+            _empty(query_batch),
+            _empty(source_batch),
+            _empty(query_active),
+            _empty(source_active),
+            plo,
+            _periods(dim, periodic_length),
+        )
+        return _run(ext, query, "neighbors", args)
     from .neighbors import neighbors_torch
 
     t = neighbors_torch(
@@ -68,18 +102,62 @@ def neighbors_op(
         source_batch=source_batch,
         query_active=query_active,
         source_active=source_active,
+        periodic_lo=periodic_lo,
+        periodic_length=periodic_length,
     )
     return t.index, t.count, t.max_candidates, t.overflow
 
 
 @neighbors_op.register_fake
-def _(
-    query, source, radius, capacity, candidate_capacity, query_batch, source_batch, query_active, source_active, backend
-):
-    nq = query.shape[0]
-    return (
-        query.new_empty((nq, capacity), dtype=torch.int64),
-        query.new_empty((nq,), dtype=torch.int64),
-        query.new_empty((), dtype=torch.int64),
-        query.new_empty((), dtype=torch.bool),
+def _(query, source, radius, capacity, *args):
+    return _fake_outputs(query, capacity)
+
+
+@torch.library.custom_op("torchsph::neighbors_in_table", mutates_args=())
+def neighbors_in_table_op(
+    query: Tensor,
+    sorted_keys: Tensor,
+    perm: Tensor,
+    sorted_positions: Tensor,
+    grid: Tensor,
+    radius: float,
+    capacity: int,
+    candidate_capacity: int,
+    query_batch: Tensor | None,
+    query_active: Tensor | None,
+    periodic_length: list[float] | None,
+    backend: str,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Queries against a prebuilt sorted cell table; outputs as ``torchsph::neighbors``.
+
+    ``sorted_keys`` ``(Ns,)``, ``perm`` ``(Ns,)``, ``sorted_positions`` ``(Ns, dim)`` and
+    ``grid`` ``(3, dim)`` float64 are the fields of a :class:`~torchsph.neighbors.SortedCellTable`.
+    """
+    ext = _compiled(query, backend)
+    if ext is not None:
+        args = (
+            query.detach(),
+            sorted_keys,
+            perm,
+            sorted_positions.to(query.dtype),
+            grid,
+            float(radius),
+            int(capacity),
+            _empty(query_batch),
+            _empty(query_active),
+            _periods(query.shape[1], periodic_length),
+        )
+        return _run(ext, query, "neighbors_in_table", args)
+    from .neighbors import SortedCellTable, query_cell_table_torch
+
+    table = SortedCellTable(
+        sorted_keys, perm, sorted_positions, grid, float(radius), None, periodic_length, query_batch is not None
     )
+    return query_cell_table_torch(
+        table, query, capacity, candidate_capacity, query_batch=query_batch, query_active=query_active
+    )
+
+
+@neighbors_in_table_op.register_fake
+def _(query, sorted_keys, perm, sorted_positions, grid, radius, capacity, *args):
+    return _fake_outputs(query, capacity)
