@@ -13,3 +13,28 @@ def test_dam_break_example_runs(tmp_path, monkeypatch, capsys):
     )
     runpy.run_path(str(EXAMPLES / "dam_break.py"), run_name="__main__")
     assert "step 20: max speed" in capsys.readouterr().out
+
+
+def test_vorticity_comparison_example_writes_its_outputs(tmp_path, monkeypatch, capsys):
+    import json
+
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["vorticity_comparison.py", "--particles", "6x8", "--steps", "20", "--frame-every", "10"]
+        + ["--out", str(tmp_path)],
+    )
+    runpy.run_path(str(EXAMPLES / "vorticity_comparison.py"), run_name="__main__")
+    assert "ratio with/without" in capsys.readouterr().out
+    summary = json.loads((tmp_path / "comparison.json").read_text())
+    curves = summary["curves"]
+    assert set(curves) == {"PCISPH", "PCISPH + multi-level vorticity"}
+    assert all(len(c["enstrophy"]) == 2 and c["enstrophy"][-1] > 0 for c in curves.values())
+    from PIL import Image
+
+    w, h = Image.open(tmp_path / "comparison.png").size
+    assert w == 2 * 640 and h > 100
+    for run in ("pcisph", "multilevel"):
+        assert len(list((tmp_path / run / "frames").glob("frame_*.ply"))) == 2
+        assert (tmp_path / run / "renders" / "animation.gif").is_file()
+        assert list((tmp_path / run / "tensorboard").glob("events.*"))

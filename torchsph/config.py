@@ -49,6 +49,12 @@ class SPHConfig:
         pressure_gradient_correction: scale the pressure acceleration by the inverse of
             the prototype lattice's gradient moment (:mod:`torchsph.pcisph`), so that
             pressures come out physical; ``False`` gives the uncorrected SPH gradient.
+        vorticity: a :class:`torchsph.vorticity.VorticityConfig` to add the multi-level
+            vorticity confinement, or ``None`` (plain PCISPH).
+        periodic: ``None`` (no periodic axis) or ``dim`` booleans: the axes on which the
+            simulator's ``domain`` box wraps around (minimum-image neighbours and forces,
+            positions wrapped back into the box; each such axis must be at least
+            ``3 * support_radius`` long, see :class:`torchsph.neighbors.PeriodicBox`).
     """
 
     dim: int = 3
@@ -66,6 +72,8 @@ class SPHConfig:
     neighbor_backend: str = "auto"
     density_kernel: str = "spiky"
     pressure_gradient_correction: bool = True
+    vorticity: object | None = None
+    periodic: tuple[bool, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.dim not in (2, 3):
@@ -101,8 +109,18 @@ class SPHConfig:
                 f"max_pressure_iterations must be >= pressure_iterations ({self.pressure_iterations}), "
                 f"got {self.max_pressure_iterations!r}"
             )
+        if self.vorticity is not None:
+            from .vorticity.config import VorticityConfig  # local: the vorticity package imports the solver
+
+            if not isinstance(self.vorticity, VorticityConfig):
+                raise ValueError(f"vorticity must be a VorticityConfig or None, got {type(self.vorticity).__name__}")
         if self.convergence_check_every < 1:
             raise ValueError(f"convergence_check_every must be >= 1, got {self.convergence_check_every!r}")
+        if self.periodic is not None:
+            flags = tuple(self.periodic)
+            if len(flags) != self.dim or not all(isinstance(p, bool) for p in flags):
+                raise ValueError(f"periodic must be None or {self.dim} booleans, got {self.periodic!r}")
+            object.__setattr__(self, "periodic", flags)
 
     def replace(self, **changes) -> SPHConfig:
         return dataclasses.replace(self, **changes)

@@ -9,6 +9,7 @@ rest density 1000 kg/m^3, viscosity 0.01, gravity 9.81 m/s^2, dt 0.002 s.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
@@ -34,9 +35,12 @@ class Scene:
     state: ParticleState
     boundary: BoundaryParticles | None
     domain: tuple[tuple[float, ...], tuple[float, ...]]
+    #: state hooks applied before each step of :meth:`Simulator.run` (emitters, sinks)
+    hooks: list = dataclasses.field(default_factory=list)
 
     def simulator(self, **kwargs) -> Simulator:
         sim = Simulator(self.config, self.boundary, self.domain, **kwargs)
+        sim.state_hooks = list(self.hooks)
         return sim.to(self.state.positions.device)
 
 
@@ -54,9 +58,9 @@ def fluid_block(lo, counts, spacing: float, dtype=torch.float32, device=None) ->
     return grid.to(dtype=dtype, device=device)
 
 
-def _scene(name, config, fluid_positions, tank, dtype, device, boundary_layers):
-    lo = tuple(0.0 for _ in tank)
-    hi = tuple(float(v) for v in tank)
+def _scene(name, config, fluid_positions, tank, dtype, device, boundary_layers, obstacles=None, origin=None):
+    lo = tuple(0.0 for _ in tank) if origin is None else tuple(float(v) for v in origin)
+    hi = tuple(a + float(v) for a, v in zip(lo, tank))
     if boundary_layers is None:
         boundary_layers = layers_to_fill_support(config.spacing, config.support_radius)
     walls = box_wall_points(lo, hi, config.spacing, layers=boundary_layers, dtype=torch.float64)
@@ -64,6 +68,10 @@ def _scene(name, config, fluid_positions, tank, dtype, device, boundary_layers):
     boundary = boundary_particles(
         walls, config.support_radius, config.rest_density, volume=mass / config.rest_density
     ).to(device=device, dtype=dtype)
+    if obstacles:  # BoundaryParticles of mesh obstacles (torchsph.obstacles), with their own volumes
+        from .obstacles import concat_boundaries
+
+        boundary = concat_boundaries([boundary, *(o.to(device=device, dtype=dtype) for o in obstacles)])
     state = ParticleState.from_positions(fluid_positions.to(dtype=dtype, device=device), mass)
     half = 0.5 * config.spacing
     domain = (tuple(v - half for v in lo), tuple(v + half for v in hi))
@@ -140,3 +148,178 @@ def make_scene(name: str, **kwargs) -> Scene:
     if name not in SCENES:
         raise ValueError(f"scene must be one of {sorted(SCENES)}, got {name!r}")
     return SCENES[name](**kwargs)
+
+
+# ---------------------------------------------------------------- obstacle and emitter scenes (issue 5)
+
+
+def _obstacle(config, obstacle, size: float, centre, device) -> BoundaryParticles:
+    """Boundary particles of ``obstacle`` (mesh, path or ``None``: procedural) fitted to ``size`` m at ``centre``.
+
+    In 2D the obstacle is a circle of diameter ``size`` (meshes are 3D only).
+    """
+    from .obstacles import circle_boundary, default_obstacle, fit_mesh, obstacle_boundary
+
+    h, rho0 = config.support_radius, config.rest_density
+    if config.dim == 2:
+        if obstacle is not None:
+            raise ValueError("obstacle meshes need dim=3 (2D scenes use a circle)")
+        return circle_boundary(centre, 0.5 * size, config.spacing, h, rho0, kernel=config.density_kernel)
+    mesh = fit_mesh(default_obstacle() if obstacle is None else obstacle, size, centre)
+    return obstacle_boundary(mesh, config.spacing, h, rho0, kernel=config.density_kernel)
+
+
+def pour(
+    dim: int = 3,
+    particles=None,
+    spacing: float = 0.02,
+    tank=None,
+    obstacle=None,
+    obstacle_size: float = 0.24,
+    dtype=torch.float32,
+    device="cpu",
+    boundary_layers: int | None = None,
+    **config_overrides,
+) -> Scene:
+    """Water poured onto an obstacle: a column falls onto a mesh resting on the tank floor.
+
+    Args:
+        particles: column counts per axis, default ``(12, 20, 12)`` (3D) / ``(12, 20)`` (2D).
+        tank: tank interior in m, default ``(0.6, 0.9, 0.6)`` / ``(0.6, 0.9)``.
+        obstacle: a :class:`trimesh.Trimesh` or mesh file path (3D); ``None`` gives
+            :func:`torchsph.obstacles.default_obstacle` (a circle in 2D).
+        obstacle_size: the obstacle's largest extent in m; it sits centred on the floor.
+    """
+    check_positive("spacing", spacing)
+    particles = tuple(particles or ((12, 20, 12) if dim == 3 else (12, 20)))
+    tank = tuple(tank or ((0.6, 0.9, 0.6) if dim == 3 else (0.6, 0.9)))
+    if len(particles) != dim or len(tank) != dim:
+        raise ValueError(f"particles and tank must have {dim} entries, got {particles} and {tank}")
+    config = SPHConfig(dim=dim, spacing=spacing, **config_overrides)
+    centre = [0.5 * t for t in tank]
+    centre[1] = 0.5 * obstacle_size + spacing
+    solid = _obstacle(config, obstacle, obstacle_size, centre, device)
+    lo = [0.5 * (t - c * spacing) for t, c in zip(tank, particles)]
+    lo[1] = obstacle_size + 3 * spacing
+    if lo[1] + particles[1] * spacing > tank[1]:
+        raise ValueError(f"particles[1]={particles[1]} do not fit above the obstacle in a tank {tank[1]} m high")
+    block = fluid_block(lo, particles, spacing, dtype=torch.float64)
+    return _scene("pour", config, block, tank, dtype, device, boundary_layers, obstacles=[solid])
+
+
+def stream(
+    dim: int = 3,
+    particles=None,
+    spacing: float = 0.02,
+    tank=None,
+    obstacle=None,
+    obstacle_size: float = 0.2,
+    speed: float = 2.0,
+    nozzle_radius: float = 0.04,
+    emit_time: float = 0.6,
+    dtype=torch.float32,
+    device="cpu",
+    boundary_layers: int | None = None,
+    **config_overrides,
+) -> Scene:
+    """A horizontal water jet from a nozzle hitting an obstacle (emitter-fed, no initial fluid).
+
+    Args:
+        particles: not used (the emitter makes the fluid); must be ``None``.
+        tank: tank interior in m, default ``(1.0, 0.6, 0.5)`` / ``(1.0, 0.6)``.
+        obstacle, obstacle_size: as in :func:`pour`; centred 0.6 of the way along x, on the floor.
+        speed: jet speed in m/s; nozzle_radius: in m; emit_time: seconds of emission (sets
+            the preallocated particle count, ``rate * emit_time``).
+    """
+    from .emitters import NozzleEmitter, nozzle_pattern, preallocate
+
+    if particles is not None:
+        raise ValueError("stream has no fluid block (particles must be None); the nozzle makes the fluid")
+    check_positive("spacing", spacing)
+    check_positive("emit_time", emit_time)
+    tank = tuple(tank or ((1.0, 0.6, 0.5) if dim == 3 else (1.0, 0.6)))
+    if len(tank) != dim:
+        raise ValueError(f"tank must have {dim} entries, got {tank}")
+    config = SPHConfig(dim=dim, spacing=spacing, **config_overrides)
+    centre = [0.5 * t for t in tank]
+    centre[0] = 0.6 * tank[0]
+    centre[1] = 0.5 * obstacle_size + spacing
+    solid = _obstacle(config, obstacle, obstacle_size, centre, device)
+    nozzle = [0.5 * t for t in tank]
+    nozzle[0] = 2 * spacing
+    nozzle[1] = obstacle_size + nozzle_radius + 2 * spacing
+    direction = [1.0] + [0.0] * (dim - 1)
+    per_layer = len(nozzle_pattern(direction, nozzle_radius, spacing))
+    capacity = per_layer * max(1, math.ceil(emit_time * speed / spacing))
+    scene = _scene("stream", config, torch.zeros(0, dim, dtype=torch.float64), tank, dtype, device, boundary_layers,
+                   obstacles=[solid])  # fmt: skip
+    mass = prototype_mass(spacing, config.support_radius, dim, config.rest_density, config.density_kernel)
+    state, slots = preallocate(scene.state, capacity, nozzle, mass=mass)
+    emitter = NozzleEmitter(slots, nozzle, direction, speed, nozzle_radius, spacing, config.dt, end_time=emit_time)
+    # emit the first layer now (idempotent: the hook at step 0 rewrites the same slots), so
+    # the run starts with active particles to size its neighbour tables on
+    return dataclasses.replace(scene, state=emitter(state), hooks=[emitter])
+
+
+SCENES.update(pour=pour, stream=stream)
+
+
+def taylor_green(
+    dim: int = 2,
+    particles=40,
+    length: float = 1.0,
+    velocity: float = 1.0,
+    viscosity: float = 0.01,
+    spacing: float | None = None,
+    dtype=torch.float32,
+    device="cpu",
+    **config_overrides,
+) -> Scene:
+    """2D Taylor–Green vortex in a doubly periodic square (no walls, no gravity).
+
+    ``particles`` x ``particles`` lattice points fill ``[0, length)^2`` (spacing
+    ``length / particles``); with ``k = 2 pi / length`` the initial velocity is
+    ``u = -U cos(k x) sin(k y)``, ``v = U sin(k x) cos(k y)`` (as in LagrangeBench's TGV2D,
+    ``Re = U length / nu``). The Navier–Stokes solution decays as ``exp(-2 nu k^2 t)``, so
+    the kinetic energy decays as ``E(t) = E(0) exp(-4 nu k^2 t)``.
+
+    Measured (40 x 40, dt 0.002 s, default PCISPH): ``E`` follows the analytic decay within
+    0.5 % for the first 10 steps, then falls far faster (to 13 % of ``E(0)`` at t = 0.1 s
+    against 85 % analytic) while the density error at the four vortex centres grows; the
+    breakdown comes after a similar number of steps at dt 0.0005 s and with unclamped
+    pressures, and is symmetric in the four vortices (not a seam effect). Not yet explained.
+
+    Args:
+        dim: must be 2 (the scene is 2D; the CLI needs ``--dim 2``).
+        particles: lattice points per axis, an int or two equal ints (the periodic axes
+            need ``length >= 3 h``); ignored when ``spacing`` is given.
+        length: box side in m.
+        spacing: particle spacing in m; ``length / spacing`` is rounded to whole particles.
+        velocity: ``U`` in m/s.
+        viscosity: kinematic viscosity ``nu`` in m^2/s.
+        config_overrides: any other :class:`SPHConfig` field (dt, ...).
+    """
+    if dim != 2:
+        raise ValueError(f"taylor_green is a 2D scene: dim must be 2, got {dim!r}")
+    check_positive("length", length)
+    if spacing is not None:
+        check_positive("spacing", spacing)
+        particles = max(1, round(length / spacing))
+    counts = {int(particles)} if isinstance(particles, (int, float)) else {int(c) for c in particles}
+    if len(counts) != 1 or min(counts) < 1:
+        raise ValueError(f"particles must be one count >= 1 (or two equal counts), got {particles!r}")
+    particles = counts.pop()
+    spacing = length / particles
+    config_overrides.setdefault("gravity", (0.0, 0.0))
+    config = SPHConfig(dim=2, spacing=spacing, viscosity=viscosity, periodic=(True, True), **config_overrides)
+    x = fluid_block((0.0, 0.0), (int(particles),) * 2, spacing, dtype=torch.float64)
+    k = 2.0 * math.pi / length
+    v = velocity * torch.stack([-torch.cos(k * x[:, 0]) * torch.sin(k * x[:, 1]),
+                                torch.sin(k * x[:, 0]) * torch.cos(k * x[:, 1])], 1)  # fmt: skip
+    mass = prototype_mass(spacing, config.support_radius, 2, config.rest_density, config.density_kernel)
+    state = ParticleState.from_positions(x.to(dtype=dtype, device=device), mass, v.to(dtype=dtype, device=device))
+    domain = ((0.0, 0.0), (float(length), float(length)))
+    return Scene(name="taylor_green", config=config, state=state, boundary=None, domain=domain)
+
+
+SCENES.update(taylor_green=taylor_green)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Callable
 
 import torch
@@ -23,11 +24,12 @@ from .density import SPHDensity
 from .errors import DIVERGENCE_ADVICE, NeighborOverflow, SimulationDiverged
 from .forces import Gravity, Viscosity
 from .integrate import SymplecticEuler
-from .neighbors import NeighborSearch, NeighborTable
+from .neighbors import NeighborSearch, NeighborTable, PeriodicBox, SortedCellTable
 from .pairs import pair_geometry
 from .pcisph import PCISPHPressure, lattice_gradient_moment, pcisph_delta
 from .prototype import prototype_mass
 from .state import BoundaryParticles, ParticleState
+from .vorticity import MultiLevelVorticity, enstrophy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +43,9 @@ class StepDiagnostics:
         cfl: ``max |v| dt / h`` after the step.
         max_speed: ``max |v|`` in m/s after the step.
         kinetic_energy: ``sum m |v|^2 / 2`` in J (J/m in 2D).
+        enstrophy: ``(1/2) sum V |w|^2`` of the SPH vorticity at the step start
+            (:func:`torchsph.vorticity.enstrophy`), m^3/s^2 (m^2/s^2 in 2D); the same
+            yardstick with and without the multi-level method.
         particles_outside: active particles outside the domain box (after the
             projection of ``enforce_domain``; non-finite positions count as outside).
         wall_corrections: particles that crossed the domain box this step and were
@@ -49,6 +54,11 @@ class StepDiagnostics:
         neighbor_overflow: a neighbour table was too small (the step is invalid).
         fluid_neighbors_max, fluid_candidates_max, boundary_neighbors_max,
         boundary_candidates_max: what the tables needed (used to grow them).
+        occupied_cells, deformable_cells: ``(levels,)`` int64 counts per vorticity
+            level (finest first) at each level's last sample; ``(0,)`` without vorticity.
+        level_cfl: ``(levels,)`` per-level CFL numbers ``max|v| dt_l / cell_l``.
+        vorticity_overflow: a level's eigen-solve capacity was too small (the step is
+            invalid; :meth:`Simulator.run` grows it and recomputes).
         density: ``(N,)`` per-particle density at the step start (kg/m^dim); not
             included in :meth:`to_dict` / :meth:`stack`.
         pressure: ``(N,)`` per-particle PCISPH pressure of the step.
@@ -60,6 +70,7 @@ class StepDiagnostics:
     cfl: torch.Tensor
     max_speed: torch.Tensor
     kinetic_energy: torch.Tensor
+    enstrophy: torch.Tensor
     particles_outside: torch.Tensor
     wall_corrections: torch.Tensor
     nonfinite: torch.Tensor
@@ -68,6 +79,10 @@ class StepDiagnostics:
     fluid_candidates_max: torch.Tensor
     boundary_neighbors_max: torch.Tensor
     boundary_candidates_max: torch.Tensor
+    occupied_cells: torch.Tensor
+    deformable_cells: torch.Tensor
+    level_cfl: torch.Tensor
+    vorticity_overflow: torch.Tensor
     density: torch.Tensor | None = None
     pressure: torch.Tensor | None = None
 
@@ -76,12 +91,16 @@ class StepDiagnostics:
         return [f.name for f in dataclasses.fields(StepDiagnostics) if f.name not in ("density", "pressure")]
 
     def to_dict(self) -> dict[str, float]:
-        """Host copy as Python numbers (synchronises)."""
-        return {name: getattr(self, name).item() for name in self.scalar_fields()}
+        """Host copy as Python numbers, per-level fields as lists (synchronises)."""
+        out = {}
+        for name in self.scalar_fields():
+            t = getattr(self, name)
+            out[name] = t.item() if t.dim() == 0 else t.tolist()
+        return out
 
     @staticmethod
     def stack(items: list[StepDiagnostics]) -> dict[str, torch.Tensor]:
-        """Stack a list into ``{name: (len,) tensor}`` (one transfer for many steps)."""
+        """Stack a list into ``{name: (len,) or (len, levels) tensor}`` (one transfer for many steps)."""
         return {name: torch.stack([getattr(d, name) for d in items]) for name in StepDiagnostics.scalar_fields()}
 
 
@@ -116,7 +135,9 @@ class Simulator(nn.Module):
 
     Blocks: ``density`` (:class:`SPHDensity`), ``forces`` (a ``ModuleList`` of
     non-pressure accelerations, gravity and viscosity first, then ``extra_forces``),
-    ``pressure`` (:class:`PCISPHPressure`), ``integrator`` (:class:`SymplecticEuler`).
+    ``pressure`` (:class:`PCISPHPressure`), ``integrator`` (:class:`SymplecticEuler`),
+    and ``vorticity`` (:class:`~torchsph.vorticity.MultiLevelVorticity`, or ``None``), whose
+    confinement joins the non-pressure accelerations when ``config.vorticity`` is set.
 
     Args:
         config: :class:`SPHConfig`.
@@ -167,8 +188,9 @@ class Simulator(nn.Module):
             check_every=config.convergence_check_every,
         )
         self.integrator = SymplecticEuler(config.dt)
-        self.fluid_search = NeighborSearch(h, backend=config.neighbor_backend)
-        self.boundary_search = NeighborSearch(h, backend=config.neighbor_backend)
+        self.vorticity = None
+        if config.vorticity is not None:
+            self.vorticity = MultiLevelVorticity(config.vorticity, h, config.spacing, config.dt, domain)
         self.has_boundary = boundary is not None and boundary.num_particles > 0
         if self.has_boundary:
             if boundary.positions.shape[1] != dim:
@@ -187,16 +209,50 @@ class Simulator(nn.Module):
         else:
             self.domain_lo = self.domain_hi = None
         self.enforce_domain = bool(enforce_domain) and domain is not None
+        # Periodic axes (config.periodic) wrap around the domain box: minimum-image searches
+        # and pair geometry, positions wrapped back after each step (_enforce_domain).
+        self.periodic_box = None
+        if config.periodic is not None and any(config.periodic):
+            if domain is None:
+                raise ValueError("config.periodic needs a domain box (the period) but domain is None")
+            self.periodic_box = PeriodicBox(tuple(lo.tolist()), tuple(hi.tolist()), config.periodic)
+            self.periodic_box.cells(h)  # ValueError naming the box when an axis is < 3 h
+            self.register_buffer("domain_open", torch.tensor([not p for p in config.periodic]), persistent=False)
+        self.fluid_search = NeighborSearch(h, backend=config.neighbor_backend, box=self.periodic_box)
+        self.boundary_search = NeighborSearch(h, backend=config.neighbor_backend, box=self.periodic_box)
+        # The static boundary hashed once (SortedCellTable), rebuilt when the boundary
+        # tensor changes (in place or replaced) or moves; see _boundary_cells.
+        self._boundary_cells_cache: dict = {}
+        # State hooks (torchsph.emitters): callables ``hook(state) -> state`` that
+        # :meth:`run` applies before each step; ``forward`` never calls them.
+        self.state_hooks: list = []
 
     # ------------------------------------------------------------------ the step
+    def _boundary_cells(self, batched: bool) -> SortedCellTable:
+        """The boundary hashed into a :class:`SortedCellTable`, built once per boundary tensor.
+
+        Rebuilt (synchronising, outside the usual step) only when ``boundary_positions``
+        was modified in place, replaced or moved; ``batched``: with the boundary scene ids.
+        """
+        pos = self.boundary_positions
+        key = (pos.data_ptr(), pos._version, pos.device, pos.dtype, tuple(pos.shape))
+        entry = self._boundary_cells_cache.get(batched)
+        if entry is None or entry[0] != key:
+            batch = self.boundary_batch if batched else None
+            entry = (key, self.boundary_search.build_static(pos, source_batch=batch))
+            self._boundary_cells_cache[batched] = entry
+        return entry[1]
+
     def _tables(self, state: ParticleState) -> tuple[NeighborTable, NeighborTable | None]:
         x = state.positions
         batch = {} if state.batch is None else {"query_batch": state.batch, "source_batch": state.batch}
         fluid = self.fluid_search(x, x, query_active=state.active, source_active=state.active, **batch)
         solid = None
         if self.has_boundary:
-            bb = {} if state.batch is None else {"query_batch": state.batch, "source_batch": self.boundary_batch}
-            solid = self.boundary_search(x, self.boundary_positions.to(x.dtype), query_active=state.active, **bb)
+            if state.batch is not None and self.boundary_batch is None:
+                raise ValueError("state.batch is set but the boundary particles have no batch (scene ids)")
+            cells = self._boundary_cells(state.batch is not None)
+            solid = self.boundary_search.query_static(cells, x, query_batch=state.batch, query_active=state.active)
         return fluid, solid
 
     def forward(self, state: ParticleState, timer: StageTimer | None = None) -> tuple[ParticleState, StepDiagnostics]:
@@ -215,8 +271,8 @@ class Simulator(nn.Module):
         rho = torch.where(state.active, rho, torch.full_like(rho, cfg.rest_density))
         ctx = StepContext(
             state=state,
-            fluid_pairs=pair_geometry(x, x, fluid, h),
-            boundary_pairs=None if solid is None else pair_geometry(x, bpos, solid, h),
+            fluid_pairs=pair_geometry(x, x, fluid, h, box=self.periodic_box),
+            boundary_pairs=None if solid is None else pair_geometry(x, bpos, solid, h, box=self.periodic_box),
             boundary_positions=bpos,
             boundary_mass=bmass,
             density=rho,
@@ -228,23 +284,37 @@ class Simulator(nn.Module):
         acc_np = sum(force(ctx) for force in self.forces)
         if timer is not None:
             timer.mark("forces")
+        vstate, vdiag = None, None
+        if self.vorticity is not None:
+            # A state without carried vorticity (the first step) starts an empty one; that
+            # reads the number of scenes once. Later steps are free of host reads.
+            vstate = state.vorticity if state.vorticity is not None else self.vorticity.initial_state(state)
+            acc_v, vstate, vdiag = self.vorticity(ctx, vstate, timer=timer)
+            acc_np = acc_np + acc_v
         pres = self.pressure(ctx, acc_np)
         if timer is not None:
             timer.mark("pressure")
         new = self.integrator(state, acc_np + pres.acceleration)
         new, corrections = self._enforce_domain(new)
-        diag = self._diagnostics(new, pres, fluid, solid, rho, corrections)
+        new = new.replace(step=state.step + 1, vorticity=vstate)
+        diag = self._diagnostics(new, pres, fluid, solid, rho, corrections, enstrophy(ctx).detach(), vdiag)
         if timer is not None:
             timer.mark("integrate")
         return new, diag
 
     def _enforce_domain(self, st: ParticleState) -> tuple[ParticleState, torch.Tensor]:
-        """Project particles outside the domain box onto it (see ``enforce_domain``)."""
+        """Wrap active particles back into the box on periodic axes; on the other axes project
+        particles outside the domain box onto it (see ``enforce_domain``)."""
+        if self.periodic_box is not None:
+            x = st.positions
+            st = st.replace(positions=torch.where(st.active[:, None], self.periodic_box.wrap(x), x))
         if not self.enforce_domain:
             return st, torch.zeros((), dtype=torch.int64, device=st.positions.device)
         x, v = st.positions, st.velocities
         lo, hi = self.domain_lo.to(x.dtype), self.domain_hi.to(x.dtype)
         below, above = x < lo, x > hi
+        if self.periodic_box is not None:
+            below, above = below & self.domain_open, above & self.domain_open
         crossed = (below | above).any(1) & st.active
         x_new = torch.minimum(torch.maximum(x, lo), hi)
         v_new = torch.where((below & (v < 0)) | (above & (v > 0)), torch.zeros_like(v), v)
@@ -253,7 +323,7 @@ class Simulator(nn.Module):
         v_new = torch.where(active, v_new, v)
         return st.replace(positions=x_new, velocities=v_new), crossed.sum()
 
-    def _diagnostics(self, st, pres, fluid, solid, rho, corrections) -> StepDiagnostics:
+    def _diagnostics(self, st, pres, fluid, solid, rho, corrections, ens, vdiag) -> StepDiagnostics:
         cfg = self.config
         active = st.active
         v = st.velocities
@@ -270,6 +340,7 @@ class Simulator(nn.Module):
             outside = torch.zeros((), dtype=torch.int64, device=v.device)
         zero = torch.zeros((), dtype=torch.int64, device=v.device)
         overflow = fluid.overflow if solid is None else fluid.overflow | solid.overflow
+        no_levels = torch.zeros(0, dtype=torch.int64, device=v.device)
         return StepDiagnostics(
             density_error_mean=pres.density_error_mean.detach(),
             density_error_max=pres.density_error_max.detach(),
@@ -277,6 +348,7 @@ class Simulator(nn.Module):
             cfl=(max_speed * cfg.dt / cfg.support_radius).detach(),
             max_speed=max_speed.detach(),
             kinetic_energy=ke.detach(),
+            enstrophy=ens,
             particles_outside=outside,
             wall_corrections=corrections,
             nonfinite=nonfinite,
@@ -285,6 +357,10 @@ class Simulator(nn.Module):
             fluid_candidates_max=fluid.max_candidates,
             boundary_neighbors_max=zero if solid is None else solid.max_count(),
             boundary_candidates_max=zero if solid is None else solid.max_candidates,
+            occupied_cells=no_levels if vdiag is None else vdiag.occupied_cells,
+            deformable_cells=no_levels if vdiag is None else vdiag.deformable_cells,
+            level_cfl=no_levels.to(v.dtype) if vdiag is None else vdiag.cfl.detach(),
+            vorticity_overflow=zero.bool() if vdiag is None else vdiag.overflow,
             density=rho,
             pressure=pres.pressure,
         )
@@ -327,7 +403,9 @@ class Simulator(nn.Module):
             overflow = bool(fluid.overflow) or (solid is not None and bool(solid.overflow))
             self._grow(needs, overflow, headroom)
             if not overflow:
-                return
+                break
+        if self.vorticity is not None:
+            self.vorticity.fit_capacities(self.vorticity.occupied_counts(state))
 
     def _grow(self, needs: dict[str, torch.Tensor], overflow: bool, headroom: float = 1.5) -> None:
         changed = self.fluid_search.fit_needs(
@@ -341,6 +419,22 @@ class Simulator(nn.Module):
             raise NeighborOverflow(
                 "neighbour search overflowed without needing more slots: the particle cloud spans more than "
                 "2**62 grid cells or holds non-finite positions"
+            )
+
+    def _check_level_cfl(self, stacked: dict[str, torch.Tensor], first_step: int) -> None:
+        """Warn (once per run of violations) when a vorticity level exceeds ``k_cfl``."""
+        if self.vorticity is None or getattr(self, "_cfl_warned", False):
+            return
+        k_cfl = self.config.vorticity.k_cfl
+        worst = stacked["level_cfl"].amax(0)
+        if bool((worst > k_cfl).any()):
+            level = int(torch.argmax(worst))
+            self._cfl_warned = True
+            warnings.warn(
+                f"vorticity level {level} (finest = 0) reached CFL {float(worst[level]):.3g} > k_cfl={k_cfl} within "
+                f"steps {first_step}..{first_step + stacked['level_cfl'].shape[0]}: its cells are crossed faster than "
+                "it is refreshed; use fewer levels, a smaller ratio or a smaller dt",
+                stacklevel=3,
             )
 
     def check_divergence(self, stacked: dict[str, torch.Tensor], first_step: int) -> None:
@@ -385,14 +479,24 @@ class Simulator(nn.Module):
             n = min(check_every, steps - done)
             start_state, diags = state, []
             for _ in range(n):
+                for hook in self.state_hooks:  # emitters / sinks: pure functions of the state
+                    state = hook(state)
                 state, d = self(state)
                 diags.append(d)
             stacked = StepDiagnostics.stack(diags)
-            if bool(stacked["neighbor_overflow"].any()):
-                self._grow(stacked, overflow=True)
+            neighbor_overflow = bool(stacked["neighbor_overflow"].any())
+            vorticity_overflow = bool(stacked["vorticity_overflow"].any())
+            if neighbor_overflow or vorticity_overflow:
+                if neighbor_overflow:
+                    self._grow(stacked, overflow=True)
+                if vorticity_overflow:
+                    # Occupied-cell counts are exact even in an overflowed step (they come
+                    # before the compaction), so one regrowth suffices.
+                    self.vorticity.fit_capacities(stacked["occupied_cells"].amax(0).tolist())
                 state = start_state
                 continue
             self.check_divergence(stacked, done)
+            self._check_level_cfl(stacked, done)
             done += n
             if callback is not None:
                 callback(done, state, stacked)

@@ -34,6 +34,11 @@ class ParticleState:
             that take part in nothing.
         batch: optional ``(N,)`` int64 scene index; particles of different scenes never
             interact. ``None`` means a single scene.
+        step: steps taken so far (a host integer, so schedules such as the vorticity
+            levels' refresh intervals and emitter rates need no device read).
+        vorticity: the multi-level vorticity's carried state
+            (:class:`torchsph.vorticity.VorticityState`), or ``None`` when it is off or
+            not yet initialised.
     """
 
     positions: torch.Tensor
@@ -42,6 +47,8 @@ class ParticleState:
     particle_type: torch.Tensor
     active: torch.Tensor
     batch: torch.Tensor | None = None
+    step: int = 0
+    vorticity: object | None = None
 
     def __post_init__(self) -> None:
         x = self.positions
@@ -72,7 +79,7 @@ class ParticleState:
     def dim(self) -> int:
         return self.positions.shape[1]
 
-    def replace(self, **changes: torch.Tensor) -> ParticleState:
+    def replace(self, **changes) -> ParticleState:
         return dataclasses.replace(self, **changes)
 
     def to(self, device=None, dtype=None) -> ParticleState:
@@ -90,6 +97,8 @@ class ParticleState:
             particle_type=move(self.particle_type, False),
             active=move(self.active, False),
             batch=move(self.batch, False),
+            step=self.step,
+            vorticity=None if self.vorticity is None else self.vorticity.to(device=device, dtype=dtype),
         )
 
     @staticmethod

@@ -1,0 +1,205 @@
+"""The paper's experiment: the dam break with and without multi-level vorticity.
+
+    python examples/vorticity_comparison.py --particles 17x21x17 --steps 500 --out runs/vorticity_comparison
+
+Both runs start from the same state and take the same steps (the scene is deterministic).
+Per frame it records kinetic energy and enstrophy; enstrophy is measured the same way in
+both runs, ``(1/2) sum_i V_i |w_i|^2`` with the SPH curl of the velocity
+(:func:`torchsph.vorticity.enstrophy`), not with the method's own masked grid vorticity.
+It writes into ``--out``:
+
+* ``comparison.png``: the final frames side by side (front view), particles coloured by
+  the SPH vorticity magnitude, blue low to red high, one colour scale for both;
+* ``energy_enstrophy.png``: kinetic energy and enstrophy over time, both runs;
+* ``comparison.json``: the curves and the enstrophy and kinetic energy at the last frame;
+* ``pcisph/`` and ``multilevel/``: each run's own outputs (:mod:`torchsph.recording`):
+  PLY and npz frames, PNG renders and an animated GIF, surface meshes (``--surface-every``
+  frames, marching cubes), TensorBoard events (``tensorboard --logdir OUT``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+
+import torchsph
+from torchsph.output import frame_fields
+from torchsph.recording import FrameRecorder, RecorderOptions
+from torchsph.render import render_particles
+from torchsph.vorticity import VorticityConfig
+
+
+class DamBreakRun:
+    """One dam break; ``step(n)`` advances through the checked driver and records curves."""
+
+    def __init__(self, label, particles, device="cpu", vorticity=None, out=None, surface_every=0):
+        kw = {} if vorticity is None else {"vorticity": vorticity}
+        self.label = label
+        self.scene = torchsph.dam_break(dim=len(particles), particles=particles, device=device, **kw)
+        self.sim = self.scene.simulator()
+        self.state = self.scene.state
+        self.curves = {"time": [], "kinetic_energy": [], "enstrophy": [], "deformable_cells": []}
+        self.recorder = None
+        if out is not None:
+            options = RecorderOptions(tensorboard=Path(out) / "tensorboard", surface_every=surface_every)
+            self.recorder = FrameRecorder(out, self.scene, self.sim, options)
+
+    def step(self, n: int):
+        def record(step, state, stacked):
+            self.curves["time"].append(step * self.scene.config.dt)
+            self.curves["kinetic_energy"].append(float(stacked["kinetic_energy"][-1]))
+            self.curves["enstrophy"].append(float(stacked["enstrophy"][-1]))
+            self.curves["deformable_cells"].append(stacked["deformable_cells"][-1].tolist())
+            if self.recorder is not None:
+                self.recorder.frame(step, state, stacked)
+
+        self.state = self.sim.run(
+            self.state, n, check_every=n, callback=lambda s, st, d: record(self.state.step + s, st, d)
+        )
+
+    def vorticity_magnitude(self) -> np.ndarray:
+        """``(N_active,)`` SPH-curl vorticity magnitude in 1/s (the same measure for both runs)."""
+        _, w, _ = frame_fields(self.sim, self.state.replace(vorticity=None))
+        return w[self.state.active].norm(dim=1).cpu().numpy()
+
+    def render(self, vmax: float, width: int = 640) -> np.ndarray:
+        x = self.state.positions[self.state.active].detach().cpu().numpy()
+        lo, hi = self.scene.domain
+        t = self.state.step * self.scene.config.dt
+        return render_particles(
+            x,
+            self.vorticity_magnitude(),
+            lo,
+            hi,
+            width=width,
+            spacing=self.scene.config.spacing,
+            vmax=vmax,
+            title=f"{self.label}  t = {t:.2f} s",
+        )
+
+
+def line_plot(panels, width=900, height=330) -> np.ndarray:
+    """Draw ``panels`` side by side: each ``(title, {label: (t, y)})``; returns an RGB image."""
+    colours = [(40, 90, 220), (220, 50, 40)]
+    image = Image.new("RGB", (width, height), (255, 255, 255))
+    draw = ImageDraw.Draw(image)
+    pw = width // len(panels)
+    for p, (title, series) in enumerate(panels):
+        x0, y0, x1, y1 = p * pw + 60, 30, (p + 1) * pw - 20, height - 40
+        draw.rectangle((x0, y0, x1, y1), outline=(0, 0, 0))
+        draw.text((x0, 8), title, fill=(0, 0, 0))
+        tmax = max(max(t) for t, _ in series.values())
+        ymax = max(max(y) for _, y in series.values()) or 1.0
+        for frac in (0.0, 0.5, 1.0):
+            ty = y1 - frac * (y1 - y0)
+            draw.text((p * pw + 2, ty - 6), f"{frac * ymax:.3g}", fill=(0, 0, 0))
+            draw.text((x0 + frac * (x1 - x0) - 10, y1 + 6), f"{frac * tmax:.2f}s", fill=(0, 0, 0))
+        for c, (label, (t, y)) in enumerate(series.items()):
+            pts = [(x0 + ti / tmax * (x1 - x0), y1 - yi / ymax * (y1 - y0)) for ti, yi in zip(t, y)]
+            if len(pts) > 1:
+                draw.line(pts, fill=colours[c % 2], width=2)
+            draw.text((x0 + 8, y0 + 6 + 14 * c), label, fill=colours[c % 2])
+    return np.asarray(image)
+
+
+class VorticityComparison:
+    """The two runs side by side (an example class with ``step()`` and ``render()``)."""
+
+    def __init__(
+        self, particles=(17, 21, 17), device="cpu", vorticity: VorticityConfig | None = None, out=None, surface_every=0
+    ):
+        sub = (None, None) if out is None else (Path(out) / "pcisph", Path(out) / "multilevel")
+        self.runs = [
+            DamBreakRun("PCISPH", particles, device, out=sub[0], surface_every=surface_every),
+            DamBreakRun(
+                "PCISPH + multi-level vorticity",
+                particles,
+                device,
+                vorticity or VorticityConfig(),
+                out=sub[1],
+                surface_every=surface_every,
+            ),
+        ]
+
+    def step(self, n: int):
+        for run in self.runs:
+            run.step(n)
+
+    def render(self, out: Path) -> dict:
+        out.mkdir(parents=True, exist_ok=True)
+        for run in self.runs:
+            if run.recorder is not None:
+                run.recorder.finish({}, run.state.step)
+        mags = [run.vorticity_magnitude() for run in self.runs]
+        vmax = float(np.percentile(np.concatenate(mags), 99)) or 1.0
+        side = np.concatenate([run.render(vmax) for run in self.runs], axis=1)
+        Image.fromarray(side).save(out / "comparison.png")
+        panels = [
+            (name, {run.label: (run.curves["time"], run.curves[key]) for run in self.runs})
+            for name, key in (
+                ("kinetic energy (J; J/m in 2D)", "kinetic_energy"),
+                ("enstrophy (m^3/s^2; m^2/s^2 in 2D)", "enstrophy"),
+            )
+        ]
+        Image.fromarray(line_plot(panels)).save(out / "energy_enstrophy.png")
+        plain, multi = self.runs
+        summary = {
+            "particles": plain.scene.state.num_particles,
+            "steps": plain.state.step,
+            "time_s": plain.state.step * plain.scene.config.dt,
+            "vorticity_config": dataclasses.asdict(multi.sim.vorticity.config),
+            "final": {
+                run.label: {
+                    "kinetic_energy": run.curves["kinetic_energy"][-1],
+                    "enstrophy": run.curves["enstrophy"][-1],
+                    "mean_enstrophy": float(np.mean(run.curves["enstrophy"])),
+                }
+                for run in self.runs
+            },
+            "curves": {run.label: run.curves for run in self.runs},
+        }
+        summary["enstrophy_ratio_final"] = multi.curves["enstrophy"][-1] / max(plain.curves["enstrophy"][-1], 1e-30)
+        summary["enstrophy_ratio_mean"] = summary["final"][multi.label]["mean_enstrophy"] / max(
+            summary["final"][plain.label]["mean_enstrophy"], 1e-30
+        )
+        (out / "comparison.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--particles", default="17x21x17")
+    p.add_argument("--steps", type=int, default=500)
+    p.add_argument("--frame-every", type=int, default=25)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--out", default="runs/vorticity_comparison")
+    p.add_argument("--surface-every", type=int, default=5, help="frames between surface meshes (0: none; 3D)")
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    particles = tuple(int(v) for v in args.particles.split("x"))
+    comparison = VorticityComparison(particles, args.device, out=args.out, surface_every=args.surface_every)
+    done = 0
+    while done < args.steps:
+        n = min(args.frame_every, args.steps - done)
+        comparison.step(n)
+        done += n
+        ens = [run.curves["enstrophy"][-1] for run in comparison.runs]
+        print(f"step {done}/{args.steps}: enstrophy without {ens[0]:.4g}, with {ens[1]:.4g}", flush=True)
+    summary = comparison.render(Path(args.out))
+    print(
+        f"wrote {args.out}/comparison.png, energy_enstrophy.png, comparison.json and each run's frames, renders, "
+        f"surfaces and TensorBoard events under {args.out}/pcisph and {args.out}/multilevel; "
+        f"enstrophy at t={summary['time_s']:.2f} s: ratio with/without {summary['enstrophy_ratio_final']:.3f}"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""Spec validation (errors name the key) and per-trajectory reproducible sampling."""
+
+import copy
+import importlib.util
+
+import numpy as np
+import pytest
+
+from torchsph.data.families import sample_trajectory, trajectory_seed
+from torchsph.data.spec import load_spec, parse_spec
+
+BASE = {
+    "family": "drops",
+    "dim": 2,
+    "splits": {"train": 3, "valid": 1},
+    "trajectory": {"frames": 8, "write_every": 2},
+    "box": {"size": [0.4, 0.4]},
+    "solver": {"spacing": 0.02, "dt": 0.002, "viscosity": [0.001, 0.01]},
+    "fluid": {"count": [1, 3], "shapes": ["block", "ball"], "size": [[0.06, 0.2], [0.06, 0.2]],
+              "velocity": [[-1, 1], [-1, 0]]},
+    "small": {"splits": {"train": 1}},
+}
+
+
+def spec_with(path, value):
+    raw = copy.deepcopy(BASE)
+    node = raw
+    for k in path[:-1]:
+        node = node.setdefault(k, {})
+    node[path[-1]] = value
+    return raw
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "key"),
+    [
+        (("colour",), "blue", "colour"),
+        (("fluid", "sizes"), 1, "fluid.sizes"),
+        (("fluid", "size"), [[0.3, 0.1], [0.1, 0.2]], "fluid.size[0]"),
+        (("fluid", "size"), [[0.1, 0.2], [0.1, 0.5]], "fluid.size[1]"),
+        (("solver", "viscosity"), [0.1, 0.01], "solver.viscosity"),
+        (("solver", "dt"), -1.0, "solver.dt"),
+        (("box", "size"), [0.41, 0.4], "box.size[0]"),
+        (("trajectory", "frames"), 3, "trajectory.frames"),
+        (("splits", "train"), 0, "splits.train"),
+        (("family",), "tornado", "family"),
+        (("fluid", "shapes"), ["cube"], "fluid.shapes"),
+        (("fluid", "region"), [[0.0, 0.5], [0.0, 0.4]], "fluid.region[0]"),
+        (("output", "formats"), ["vtk"], "output.formats"),
+        (("small", "trajectory"), {"frame": 3}, "small.trajectory.frame"),
+    ],
+)
+def test_bad_specs_name_the_key(path, value, key):
+    with pytest.raises(ValueError, match=key.replace("[", r"\[").replace("]", r"\]").replace(".", r"\.")):
+        parse_spec(spec_with(path, value), small=path[0] == "small")
+
+
+def test_missing_required_key():
+    raw = copy.deepcopy(BASE)
+    del raw["solver"]["spacing"]
+    with pytest.raises(ValueError, match=r"solver\.spacing"):
+        parse_spec(raw)
+
+
+def test_multilevel_without_vorticity_module_is_a_clear_error():
+    from torchsph.data.simulate import solver_config
+
+    spec = parse_spec(spec_with(("solver", "vorticity"), "multilevel"))
+    if importlib.util.find_spec("torchsph.vorticity") is None:
+        with pytest.raises(ValueError, match="torchsph.vorticity"):
+            solver_config(spec)
+    else:
+        assert solver_config(spec).vorticity is not None
+
+
+def test_small_overrides_and_hash():
+    full, small = parse_spec(BASE), parse_spec(BASE, small=True)
+    assert full.split_sizes()["train"] == 3 and small.split_sizes()["train"] == 1
+    assert small.values["trajectory"] == full.values["trajectory"]
+    assert full.hash != small.hash and parse_spec(copy.deepcopy(BASE)).hash == full.hash
+    with pytest.raises(ValueError, match="small"):
+        parse_spec({k: v for k, v in BASE.items() if k != "small"}, small=True)
+
+
+def test_sampling_reproducible_and_inside_box():
+    spec = parse_spec(BASE)
+    a, b = sample_trajectory(spec, "train", 1), sample_trajectory(spec, "train", 1)
+    assert np.array_equal(a.positions.numpy(), b.positions.numpy()) and a.viscosity == b.viscosity
+    others = [sample_trajectory(spec, s, i, k) for s, i, k in (("train", 2, 0), ("valid", 1, 0), ("train", 1, 1))]
+    assert all(o.seed != a.seed for o in others)
+    assert len({trajectory_seed(spec.trajectory_hash, 0, "train", i) for i in range(100)}) == 100
+    for i in range(20):
+        init = sample_trajectory(spec, "train", i)
+        x = init.positions.numpy()
+        assert (x > 0).all() and (x < 0.4).all()
+        assert len(np.unique(np.round(x / 0.02 - 0.5).astype(int), axis=0)) == len(x)  # lattice, no duplicates
+        assert 0.001 <= init.viscosity <= 0.01
+        assert (init.velocities[:, 1] <= 0).all()
+
+
+def test_trajectories_survive_more_trajectories_but_not_other_physics():
+    spec = parse_spec(BASE)
+    more = parse_spec(spec_with(("splits", "train"), 50))
+    renamed = parse_spec(spec_with(("name",), "other"))
+    thicker = parse_spec(spec_with(("solver", "viscosity"), [0.001, 0.02]))
+    a = sample_trajectory(spec, "train", 2)
+    assert more.hash != spec.hash and more.trajectory_hash == spec.trajectory_hash == renamed.trajectory_hash
+    assert np.array_equal(sample_trajectory(more, "train", 2).positions.numpy(), a.positions.numpy())
+    assert thicker.trajectory_hash != spec.trajectory_hash
+    assert sample_trajectory(thicker, "train", 2).seed != a.seed
+
+
+def test_dam_break_block_in_corner():
+    raw = spec_with(("family",), "dam_break")
+    raw["fluid"].update(count=1, shapes=["block"])
+    init = sample_trajectory(parse_spec(raw), "test", 0)
+    assert init.positions.min().item() == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize("name", ["water_drop_2d", "dam_break_2d", "dam_break_3d", "pour_3d"])
+def test_shipped_specs_parse(name):
+    for small in (False, True):
+        spec = load_spec(f"datasets/{name}.toml", small=small)
+        assert spec.values["name"] == name
+        sample_trajectory(spec, "train", 0)
+
+
+OBSTACLE_3D = {
+    "family": "drops",
+    "dim": 3,
+    "splits": {"train": 1},
+    "trajectory": {"frames": 7},
+    "box": {"size": [0.4, 0.5, 0.4]},
+    "solver": {"spacing": 0.02, "dt": 0.001},
+    "fluid": {"size": [[0.06, 0.08]] * 3, "region": [[0.1, 0.3], [0.3, 0.5], [0.1, 0.3]]},
+    "obstacle": {"size": 0.16, "centre": [0.2, 0.1, 0.2]},
+}
+
+
+@pytest.mark.parametrize(
+    ("change", "key"),
+    [
+        ({"centre": [0.05, 0.1, 0.2]}, r"obstacle\.centre\[0\]"),
+        ({"size": -1.0}, r"obstacle\.size"),
+        ({"centre": [0.2, 0.3, 0.2]}, r"fluid\.region overlaps the obstacle"),
+        ({"mesh": "no_such_mesh.obj"}, r"obstacle\.mesh"),
+        ({"colour": 1}, r"obstacle\.colour"),
+    ],
+)
+def test_bad_obstacles_name_the_key(change, key):
+    raw = copy.deepcopy(OBSTACLE_3D)
+    raw["obstacle"].update(change)
+    with pytest.raises(ValueError, match=key):
+        parse_spec(raw)
+
+
+def test_obstacle_needs_3d_and_is_optional():
+    assert parse_spec(OBSTACLE_3D).values["obstacle"]["mesh"] == "default"
+    assert parse_spec(BASE).values["obstacle"] is None
+    raw = copy.deepcopy(BASE)
+    raw["obstacle"] = {"size": 0.1, "centre": [0.2, 0.2]}
+    with pytest.raises(ValueError, match="obstacle needs dim = 3"):
+        parse_spec(raw)

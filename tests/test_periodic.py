@@ -1,0 +1,91 @@
+"""Periodic boxes through the simulator (Taylor–Green vortex) and the static boundary table."""
+
+import math
+
+import pytest
+import torch
+
+import torchsph
+from torchsph.config import SPHConfig
+from torchsph.neighbors import find_neighbors
+from torchsph.scenes import make_scene
+
+
+def kinetic_energy(state) -> float:
+    return float(0.5 * (state.masses * (state.velocities**2).sum(1)).sum())
+
+
+def test_config_periodic_is_validated():
+    assert SPHConfig(dim=2, spacing=0.05, periodic=[True, False]).periodic == (True, False)
+    with pytest.raises(ValueError, match="periodic"):
+        SPHConfig(dim=2, spacing=0.05, periodic=(True,))
+    with pytest.raises(ValueError, match="periodic"):
+        SPHConfig(dim=2, spacing=0.05, periodic=(1, 0))
+
+
+def test_simulator_rejects_periodic_without_or_with_too_small_domain():
+    cfg = SPHConfig(dim=2, spacing=0.05, periodic=(True, True), gravity=(0.0, 0.0))
+    with pytest.raises(ValueError, match="domain"):
+        torchsph.Simulator(cfg)
+    with pytest.raises(ValueError, match="box: periodic axis 0"):
+        torchsph.Simulator(cfg, domain=((0.0, 0.0), (0.3, 1.0)))  # 0.3 m < 3 h = 0.375 m
+
+
+def test_taylor_green_energy_decay_and_particles_stay_in_the_box():
+    """2D Taylor–Green vortex, 40 x 40 particles in [0, 1)^2, U = 1 m/s, nu = 0.01 m^2/s.
+
+    Analytic: E(t) = E(0) exp(-4 nu k^2 t), k = 2 pi (m^-1). Measured over the first 10
+    steps (t = 0.02 s, E/E0 = 0.964 vs 0.969 analytic): |E / E_analytic - 1| = 0.5 %;
+    tolerance 2 %. (Later this PCISPH solver loses energy much faster than the analytic
+    decay, see the scene's docstring.)
+    """
+    scene = make_scene("taylor_green", particles=40)
+    sim = scene.simulator()
+    state, e0 = scene.state, kinetic_energy(scene.state)
+    seam = 0
+    for _ in range(10):
+        new, diag = sim(state)
+        seam += int(((new.positions - state.positions).abs() > 0.5).any(1).sum())  # wrapped across
+        state = new
+        assert not bool(diag.neighbor_overflow) and int(diag.particles_outside) == 0
+    t = 10 * scene.config.dt
+    nu, k = scene.config.viscosity, 2 * math.pi
+    ratio = kinetic_energy(state) / (e0 * math.exp(-4 * nu * k * k * t))
+    assert abs(ratio - 1) < 0.02, ratio
+    assert kinetic_energy(state) < e0
+    x = state.positions
+    assert bool(((x >= 0) & (x < 1)).all())
+    assert seam > 0  # the test exercises the seam
+
+
+def test_periodic_simulator_uses_minimum_images():
+    # A uniform periodic lattice: every particle, seam or not, has the same density, and a
+    # fluid at rest stays at rest.
+    scene = make_scene("taylor_green", particles=24, velocity=0.0)
+    sim = scene.simulator()
+    fluid, solid = sim._tables(scene.state)
+    assert solid is None and int(fluid.count.min()) == int(fluid.count.max())
+    rho = sim.density(scene.state.positions, scene.state.masses, fluid)
+    assert float(rho.max() - rho.min()) < 1e-3 * float(rho.mean())
+    new, diag = sim(scene.state)
+    assert float(diag.max_speed) < 1e-3
+
+
+def test_static_boundary_table_is_built_once_and_matches_the_dynamic_search():
+    scene = torchsph.dam_break(dim=2, particles=(10, 12), tank=(1.0, 1.0), spacing=0.05)
+    sim = scene.simulator()
+    x = scene.state.positions
+    _, solid = sim._tables(scene.state)
+    first = sim._boundary_cells(False)
+    _, solid2 = sim._tables(scene.state)
+    assert sim._boundary_cells(False) is first  # hashed once
+    h = scene.config.support_radius
+    ref = find_neighbors(x, sim.boundary_positions, h, sim.boundary_search.capacity, 4096, backend="torch")
+    assert torch.equal(solid.index, ref.index) and torch.equal(solid.count, ref.count)
+    assert torch.equal(solid2.index, solid.index)
+    with torch.no_grad():
+        sim.boundary_positions[:, 0] += 0.01  # the boundary changed in place: rebuilt
+    _, solid3 = sim._tables(scene.state)
+    assert sim._boundary_cells(False) is not first
+    ref = find_neighbors(x, sim.boundary_positions, h, sim.boundary_search.capacity, 4096, backend="torch")
+    assert torch.equal(solid3.index, ref.index)

@@ -1,0 +1,498 @@
+"""Multi-level vorticity: grids, P2G, curl, PCA, confinement, schedule, gradients."""
+
+import math
+
+import pytest
+import torch
+
+from torchsph.scenes import dam_break, fluid_block
+from torchsph.state import ParticleState
+from torchsph.vorticity import MultiLevelVorticity, VorticityConfig, particle_vorticity
+from torchsph.vorticity.confinement import confinement_acceleration, cross_with_vorticity, safe_normalize
+from torchsph.vorticity.curl import grid_curl
+from torchsph.vorticity.deformation import cell_covariance, cell_eigenvalues, deformation_rate
+from torchsph.vorticity.grid import GridLevel, multilevel_grids
+from torchsph.vorticity.p2g import ParticleToGrid, scatter_sum, torch_scatter_available
+
+
+def _centres(level: GridLevel, dtype=torch.float64):
+    axes = [torch.arange(n) for n in level.shape]
+    cells = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)
+    return level.centers(cells, dtype)  # (*shape, dim)
+
+
+# ---------------------------------------------------------------- grids
+def test_paper_grid_layout():
+    # The paper's 42^3 / 21^3 / 11^3 grids: a 4.2 m box at h = 0.1 m, three levels, ratio 2.
+    grids = multilevel_grids((0, 0, 0), (4.2, 4.2, 4.2), 0.1, 3, 2)
+    assert [g.shape for g in grids] == [(42,) * 3, (21,) * 3, (11,) * 3]
+    assert [g.interval for g in grids] == [1, 2, 4]
+    assert [g.cell_size for g in grids] == pytest.approx([0.1, 0.2, 0.4])
+
+
+def test_trilinear_weights_partition_unity_and_reproduce_linear():
+    g = GridLevel(origin=(0.0, 0.0, 0.0), cell_size=0.1, shape=(8, 7, 6), interval=1)
+    x = torch.rand(500, 3, dtype=torch.float64) * torch.tensor([0.7, 0.6, 0.5]) + 0.05
+    keys, w = g.trilinear_stencil(x)
+    assert torch.allclose(w.sum(1), torch.ones(500, dtype=torch.float64))
+    centres = _centres(g).reshape(-1, 3)
+    assert torch.allclose((centres[keys] * w[..., None]).sum(1), x, atol=1e-12)
+
+
+def test_relative_thresholds_follow_the_level_scale():
+    cfg = VorticityConfig(k_deform=0.5)
+    t = cfg.thresholds(0.1, 0.05, 0.002, 3)
+    assert t[0] == pytest.approx(0.5 * 8 * 0.01 / 12 / 0.002)
+    assert t[1] / t[0] == pytest.approx(2**4) and t[2] / t[1] == pytest.approx(2**4)
+    assert VorticityConfig(k_deform=0.5, k_deform_scale="absolute").thresholds(0.1, 0.05, 0.002, 3) == (0.5,) * 3
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [dict(levels=0), dict(ratio=1), dict(eps=(1.0, 2.0)), dict(form="x"), dict(k_cfl=0), dict(k_deform_scale="x")],
+)
+def test_config_errors_name_the_parameter(bad):
+    name = next(iter(bad))
+    with pytest.raises(ValueError, match=name if name != "eps" else "eps"):
+        VorticityConfig(**bad)
+
+
+# ---------------------------------------------------------------- P2G
+@pytest.mark.parametrize("weight", ["trilinear", "box", "distance"])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_p2g_uniform_velocity_is_exact(weight, dim):
+    g = multilevel_grids((0.0,) * dim, (1.0,) * dim, 0.1, 1, 2)[0]
+    x = torch.rand(2000, dim, dtype=torch.float64)
+    u0 = torch.tensor([0.3, -1.25, 2.0][:dim], dtype=torch.float64)
+    v = u0.expand(2000, dim).clone()
+    u, wsum = ParticleToGrid(weight, "native")(g, x, v, torch.ones(2000, dtype=torch.bool))
+    defined = wsum > 0
+    assert defined.sum() > 0.5 * g.num_cells
+    assert torch.allclose(u[defined], u0.expand(int(defined.sum()), dim), rtol=0, atol=1e-14)
+    assert (u[~defined] == 0).all()
+
+
+def test_p2g_distance_weight_is_the_literal_reading():
+    g = GridLevel(origin=(0.0, 0.0), cell_size=1.0, shape=(1, 1), interval=1)
+    x = torch.tensor([[0.5, 0.6], [0.5, 0.9]], dtype=torch.float64)  # distances 0.1 and 0.4
+    v = torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
+    u, _ = ParticleToGrid("distance", "native")(g, x, v, torch.ones(2, dtype=torch.bool))
+    assert torch.allclose(u[0], torch.tensor([0.2, 0.8], dtype=torch.float64))
+    # All particles on the centre: zero total weight falls back to the plain mean.
+    u, wsum = ParticleToGrid("distance", "native")(
+        g, torch.full((2, 2), 0.5, dtype=torch.float64), v, torch.ones(2, dtype=torch.bool)
+    )
+    assert torch.allclose(u[0], torch.tensor([0.5, 0.5], dtype=torch.float64)) and wsum[0] > 0
+
+
+def test_p2g_ignores_inactive_particles_and_separates_scenes():
+    g = GridLevel(origin=(0.0, 0.0), cell_size=1.0, shape=(2, 2), interval=1)
+    x = torch.tensor([[0.5, 0.5], [0.5, 0.5], [0.5, 0.5]], dtype=torch.float64)
+    v = torch.tensor([[1.0, 0.0], [5.0, 5.0], [0.0, 2.0]], dtype=torch.float64)
+    active = torch.tensor([True, False, True])
+    scene = torch.tensor([0, 0, 1])
+    u, wsum = ParticleToGrid("box", "native")(g, x, v, active, scene, num_scenes=2)
+    assert u.shape == (8, 2)
+    assert torch.equal(u[0], torch.tensor([1.0, 0.0], dtype=torch.float64))
+    assert torch.equal(u[4], torch.tensor([0.0, 2.0], dtype=torch.float64))
+    assert int((wsum > 0).sum()) == 2
+
+
+@pytest.mark.skipif(not torch_scatter_available(), reason="torch-scatter is not installed")
+def test_torch_scatter_and_native_agree():
+    g = multilevel_grids((0.0,) * 3, (1.0,) * 3, 0.1, 1, 2)[0]
+    x, v = torch.rand(3000, 3), torch.randn(3000, 3)
+    act = torch.rand(3000) > 0.1
+    a = ParticleToGrid("trilinear", "native")(g, x, v, act)
+    b = ParticleToGrid("trilinear", "torch_scatter")(g, x, v, act)
+    assert torch.allclose(a[0], b[0], atol=1e-6) and torch.allclose(a[1], b[1], atol=1e-6)
+
+
+def test_scatter_sum_matches_a_loop():
+    idx = torch.tensor([0, 2, 2, 1, 0])
+    src = torch.arange(10.0).reshape(5, 2)
+    expected = torch.zeros(4, 2)
+    for i, k in enumerate(idx.tolist()):
+        expected[k] += src[i]
+    assert torch.equal(scatter_sum(src, idx, 4), expected)
+
+
+# ---------------------------------------------------------------- curl
+@pytest.mark.parametrize("level", [0, 1, 2])
+def test_curl_of_rigid_rotation_is_twice_omega(level):
+    g = multilevel_grids((0.0,) * 3, (1.6, 1.2, 0.8), 0.1, 3, 2)[level]
+    x = _centres(g)
+    omega = torch.tensor([0.3, -0.7, 1.1], dtype=torch.float64)
+    u = torch.linalg.cross(omega.expand_as(x), x - 0.4, dim=-1)[None]
+    defined = torch.ones(u.shape[:-1], dtype=torch.bool)
+    w = grid_curl(u, defined, g.cell_size)
+    assert torch.allclose(w, (2 * omega).expand_as(w), atol=1e-12)
+
+
+def test_curl_2d_rigid_rotation_and_undefined_cells():
+    g = multilevel_grids((0.0, 0.0), (1.0, 1.0), 0.1, 1, 2)[0]
+    x = _centres(g)
+    u = torch.stack([-1.5 * (x[..., 1] - 0.5), 1.5 * (x[..., 0] - 0.5)], -1)[None]  # Omega = 1.5
+    defined = torch.rand(u.shape[:-1]) > 0.3  # holes: one-sided and zero cases
+    w = grid_curl(u, defined, g.cell_size)
+    iso = defined.clone()
+    for axis in (1, 2):  # a defined cell with no defined neighbour along some axis has no derivative there
+        iso &= torch.roll(defined, 1, axis) | torch.roll(defined, -1, axis)
+    assert (w[~defined] == 0).all()
+    inner = iso.clone()
+    inner[:, 0, :] = inner[:, -1, :] = inner[:, :, 0] = inner[:, :, -1] = False
+    sel = inner & _every_axis_has_neighbour(defined)
+    assert sel.sum() > 10
+    assert torch.allclose(w[sel][:, 0], torch.full((int(sel.sum()),), 3.0, dtype=torch.float64), atol=1e-12)
+
+
+def _every_axis_has_neighbour(defined):
+    ok = torch.ones_like(defined)
+    for axis in (1, 2):
+        up = torch.cat(
+            [defined.narrow(axis, 1, defined.shape[axis] - 1), torch.zeros_like(defined.narrow(axis, 0, 1))], axis
+        )
+        dn = torch.cat(
+            [torch.zeros_like(defined.narrow(axis, 0, 1)), defined.narrow(axis, 0, defined.shape[axis] - 1)], axis
+        )
+        ok &= up | dn
+    return ok
+
+
+@pytest.mark.parametrize("level", [0, 1, 2])
+def test_curl_taylor_green_second_order(level):
+    """Interior error of the 3D Taylor-Green vorticity falls ~4x per halving of the cell."""
+    errors = []
+    for n in (16, 32):
+        size = 2 * math.pi / n
+        g = multilevel_grids((0.0,) * 3, (2 * math.pi,) * 3, size / 2**level, 3, 2)[level]
+        x = _centres(g)
+        a, b, c = x[..., 0], x[..., 1], x[..., 2]
+        u = torch.stack(
+            [
+                torch.sin(a) * torch.cos(b) * torch.cos(c),
+                -torch.cos(a) * torch.sin(b) * torch.cos(c),
+                torch.zeros_like(a),
+            ],
+            -1,
+        )
+        exact = torch.stack(
+            [
+                -torch.cos(a) * torch.sin(b) * torch.sin(c),
+                -torch.sin(a) * torch.cos(b) * torch.sin(c),
+                2 * torch.sin(a) * torch.sin(b) * torch.cos(c),
+            ],
+            -1,
+        )
+        w = grid_curl(u[None], torch.ones(u.shape[:-1], dtype=torch.bool)[None], g.cell_size)[0]
+        inner = (slice(1, -1),) * 3
+        errors.append((w[inner] - exact[inner]).abs().max().item())
+    order = math.log2(errors[0] / errors[1])
+    assert 1.8 < order < 2.2, errors
+
+
+# ---------------------------------------------------------------- PCA
+def test_isotropic_cloud_has_equal_eigenvalues():
+    g = GridLevel(origin=(0.0, 0.0, 0.0), cell_size=1.0, shape=(1, 1, 1), interval=1)
+    offs = torch.tensor([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=torch.float64)
+    x = 0.5 + 0.2 * offs
+    cov, count = cell_covariance(g, x, torch.ones(6, dtype=torch.bool))
+    lam = cell_eigenvalues(cov, count).eigenvalues[0]
+    assert torch.allclose(lam, torch.full((3,), 2 * 0.04, dtype=torch.float64))
+
+
+def test_eigen_solve_takes_only_occupied_cells_and_flags_overflow():
+    g = GridLevel(origin=(0.0, 0.0), cell_size=1.0, shape=(10, 10), interval=1)
+    x = torch.tensor([[0.2, 0.3], [0.7, 0.9], [5.5, 5.1], [9.9, 0.1]], dtype=torch.float64)
+    cov, count = cell_covariance(g, x, torch.ones(4, dtype=torch.bool))
+    full = cell_eigenvalues(cov, count)
+    exact = cell_eigenvalues(cov, count, capacity=3)
+    assert int(exact.occupied_count) == 3 and not bool(exact.overflow)
+    assert torch.equal(full.eigenvalues, exact.eigenvalues)
+    short = cell_eigenvalues(cov, count, capacity=2)
+    assert bool(short.overflow)
+
+
+def _lattice_state(counts=(8, 8, 8), spacing=0.05, lo=0.3):
+    x = fluid_block((lo,) * len(counts), counts, spacing, dtype=torch.float64)
+    return ParticleState.from_positions(x, 0.125)
+
+
+def _deformable_after(move, steps=1, k_deform=0.008, dt=0.002):
+    """Cells of the finest level marked deformable after moving a lattice by ``move(x, t)``."""
+    config = VorticityConfig(levels=1, k_deform=k_deform, k_deform_scale="absolute")
+    block = MultiLevelVorticity(config, 0.1, 0.05, dt, ((0.0,) * 3, (1.6,) * 3))
+    st = _lattice_state()
+    g = block.grids[0]
+    cov, count = cell_covariance(g, st.positions, st.active)
+    prev = cell_eigenvalues(cov, count).eigenvalues
+    x = move(st.positions, steps * dt)
+    cov, count = cell_covariance(g, x, st.active)
+    eig = cell_eigenvalues(cov, count)
+    rate = deformation_rate(eig.eigenvalues, prev, steps * dt)
+    return int((eig.occupied & (rate >= block.thresholds[0])).sum())
+
+
+def test_rest_marks_nothing_expansion_marks_far_more_than_translation():
+    """One step of 2 ms on a 8^3 lattice (64 cells of 8 particles), no particle crossing a face.
+
+    A translation by ``delta`` changes a cell's covariance by ``n delta^2`` only
+    (``D = 8 (1 mm)^2 / 2 ms = 0.004 m^2/s``); an expansion with the same top speed
+    stretches every cell (``D ~ 2 (strain rate) lambda ~ 0.014 m^2/s``).
+    """
+    speed = 0.5  # m/s
+    centre = 0.3 + 4 * 0.05
+    at_rest = _deformable_after(lambda x, t: x)
+    translated = _deformable_after(lambda x, t: x + torch.tensor([speed, 0.0, 0.0], dtype=x.dtype) * t)
+    # Divergent expansion whose fastest particles (the block's corners) move at `speed`.
+    rmax = (3 * (4 * 0.05) ** 2) ** 0.5
+    expanded = _deformable_after(lambda x, t: x + (x - centre) * (speed / rmax) * t)
+    print(f"deformable cells: rest {at_rest}, translation {translated}, expansion {expanded}")
+    assert at_rest == 0
+    assert expanded > 0
+    assert translated < 0.5 * expanded
+
+
+# ---------------------------------------------------------------- confinement
+class _Ctx:
+    """Minimal stand-in for StepContext built from a real neighbour search."""
+
+
+def _ctx_for(state, h=0.1):
+    from torchsph.context import StepContext
+    from torchsph.neighbors import find_neighbors
+    from torchsph.pairs import pair_geometry
+
+    x = state.positions
+    table = find_neighbors(x, x, h, capacity=64, candidate_capacity=512)
+    return StepContext(
+        state=state,
+        fluid_pairs=pair_geometry(x, x, table, h),
+        boundary_pairs=None,
+        boundary_positions=None,
+        boundary_mass=None,
+        density=torch.full((x.shape[0],), 1000.0, dtype=x.dtype),
+        rest_density=1000.0,
+        dt=0.002,
+    )
+
+
+@pytest.mark.parametrize("form", ["paper", "splishsplash"])
+def test_confinement_orthogonal_zero_and_finite(form):
+    torch.manual_seed(0)
+    st = _lattice_state((6, 6, 6))
+    st = st.replace(positions=st.positions + 0.005 * torch.randn_like(st.positions))
+    ctx = _ctx_for(st)
+    w = torch.randn(st.num_particles, 3, dtype=torch.float64)
+    w[:40] = 0.0  # particles with no vorticity
+    acc = confinement_acceleration(ctx, [w], torch.tensor([1.0], dtype=torch.float64), form)
+    assert torch.isfinite(acc).all()
+    assert torch.allclose((acc * w).sum(1), torch.zeros(st.num_particles, dtype=torch.float64), atol=1e-12)
+    assert (acc[:40] == 0).all()
+    assert (acc[40:].norm(dim=1) > 0).float().mean() > 0.9
+    zero = confinement_acceleration(ctx, [torch.zeros_like(w)], torch.tensor([1.0], dtype=torch.float64), form)
+    assert torch.equal(zero, torch.zeros_like(zero))
+
+
+def test_paper_form_has_unit_strength_and_points_across_the_vortex_gradient():
+    st = _lattice_state((10, 10, 10))
+    ctx = _ctx_for(st, h=0.11)  # h off the lattice distances: no pair sits on the support edge
+    x = st.positions
+    # |w| grows along +x; w along z: N ~ +x, so N x z = -y, with |a| = eps.
+    w = torch.zeros_like(x)
+    w[:, 2] = 1.0 + 10.0 * x[:, 0]
+    acc = confinement_acceleration(ctx, [w], torch.tensor([0.7], dtype=torch.float64), "paper")
+    inner = ((x - x.mean(0)).abs() < 0.11).all(1)  # full, symmetric neighbourhoods
+    assert torch.allclose(acc[inner].norm(dim=1), torch.full((int(inner.sum()),), 0.7, dtype=torch.float64), atol=1e-9)
+    assert (acc[inner][:, 1] < -0.69).all()
+
+
+def test_cross_and_normalize_guards():
+    n = torch.tensor([[1.0, 0.0]])
+    assert torch.equal(cross_with_vorticity(n, torch.tensor([[2.0]])), torch.tensor([[0.0, -2.0]]))
+    z = torch.zeros(3, 3, requires_grad=True)
+    out = safe_normalize(z)
+    out.sum().backward()
+    assert torch.equal(out, torch.zeros(3, 3)) and torch.isfinite(z.grad).all()
+
+
+# ---------------------------------------------------------------- the block in the simulator
+def _small_scene(dim=2, **vort):
+    particles = (12, 16) if dim == 2 else (6, 8, 6)
+    tank = (1.2, 1.2) if dim == 2 else (0.8, 0.8, 0.6)
+    return dam_break(dim=dim, particles=particles, spacing=0.05, tank=tank, vorticity=VorticityConfig(**vort))
+
+
+def test_level_refresh_schedule(monkeypatch):
+    scene = _small_scene(levels=3, ratio=2)
+    sim = scene.simulator()
+    calls = []
+    original = sim.vorticity.refresh_level
+
+    def spy(k, ctx, held, num_scenes, timer=None):
+        calls.append((ctx.state.step, k))
+        return original(k, ctx, held, num_scenes, timer)
+
+    monkeypatch.setattr(sim.vorticity, "refresh_level", spy)
+    state = scene.state
+    for _ in range(12):
+        state, _ = sim(state)
+    for k, interval in enumerate((1, 2, 4)):
+        steps = [s for s, lv in calls if lv == k]
+        assert steps == list(range(0, 12, interval)), (k, steps)
+    assert state.step == 12
+
+
+def test_held_level_field_is_kept_between_refreshes():
+    scene = _small_scene(levels=2, ratio=3)
+    sim = scene.simulator()
+    state = scene.state
+    for _ in range(4):
+        state, _ = sim(state)
+    held = state.vorticity.levels[1].vorticity
+    state2, _ = sim(state)  # step 4: level 1 (interval 3) is not due
+    assert state2.vorticity.levels[1].vorticity is held
+    state3, _ = sim(state2)
+    state4, _ = sim(state3)  # step 6 refreshes level 1
+    assert state4.vorticity.levels[1].vorticity is not held
+
+
+def test_run_with_vorticity_is_finite_and_reports_levels():
+    scene = _small_scene(dim=3, k_deform=0.02)  # the early, slow collapse: a low threshold
+    sim = scene.simulator()
+    seen = []
+    final = sim.run(scene.state, 40, check_every=20, callback=lambda s, st, d: seen.append(d))
+    d = seen[-1]
+    assert d["deformable_cells"].shape == (20, 3) and d["occupied_cells"].shape == (20, 3)
+    assert (d["deformable_cells"] <= d["occupied_cells"]).all()
+    assert int(d["deformable_cells"][-1].sum()) > 0
+    assert torch.isfinite(particle_vorticity(final)).all()
+    assert particle_vorticity(final).abs().max() > 0
+    assert all(c is not None for c in sim.vorticity.capacities)
+
+
+def test_eigen_capacity_overflow_grows_and_recomputes():
+    scene = _small_scene(dim=2)
+    reference = scene.simulator()
+    ref = reference.run(scene.state, 10, check_every=5)
+    sim = scene.simulator()
+    sim.fit_capacities(scene.state)
+    sim.fit_capacities = lambda state, headroom=1.5: None  # keep the too-small capacity below
+    sim.vorticity.capacities = [1, 1, 1]
+    out = sim.run(scene.state, 10, check_every=5)
+    assert all(c > 1 for c in sim.vorticity.capacities)
+    assert torch.equal(out.positions, ref.positions)
+
+
+def test_gradcheck_of_the_vorticity_force():
+    """d(acceleration)/d(velocities, eps) in float64 on a small 2D system."""
+    torch.manual_seed(1)
+    scene = dam_break(
+        dim=2,
+        particles=(5, 6),
+        spacing=0.05,
+        tank=(0.6, 0.6),
+        dtype=torch.float64,
+        vorticity=VorticityConfig(levels=2, k_deform=0.0, eps=(0.8, 0.3)),
+    )
+    sim = scene.simulator()
+    state = scene.state
+    state = state.replace(velocities=0.3 * torch.randn_like(state.velocities))
+    state, _ = sim(state)  # give both levels a previous sample
+    state = state.replace(step=0)
+    from torchsph.context import StepContext
+    from torchsph.pairs import pair_geometry
+
+    fluid, _ = sim._tables(state)
+    block = sim.vorticity
+
+    def force(v, eps):
+        st = state.replace(velocities=v)
+        ctx = StepContext(
+            state=st,
+            fluid_pairs=pair_geometry(st.positions, st.positions, fluid, sim.config.support_radius),
+            boundary_pairs=None,
+            boundary_positions=None,
+            boundary_mass=None,
+            density=torch.full((st.num_particles,), 1000.0, dtype=torch.float64),
+            rest_density=1000.0,
+            dt=sim.config.dt,
+        )
+        acc, _, _ = torch.func.functional_call(block, {"eps": eps}, (ctx, state.vorticity))
+        return acc
+
+    v = state.velocities.clone().requires_grad_(True)
+    eps = torch.tensor([0.8, 0.3], dtype=torch.float64, requires_grad=True)
+    assert force(v, eps).abs().max() > 0
+    assert torch.autograd.gradcheck(force, (v, eps), eps=1e-6, atol=1e-5)
+
+
+def test_vorticity_steps_make_no_host_synchronisation():
+    from test_simulator import SyncDetector
+
+    scene = _small_scene(dim=3)
+    sim = scene.simulator()
+    sim.fit_capacities(scene.state)
+    state, _ = sim(scene.state)  # the first step creates the carried state (reads the scene count)
+    with SyncDetector() as det:
+        for _ in range(4):  # covers refreshed and held steps of every level
+            state, _ = sim(state)
+    assert det.syncs == []
+
+
+def test_batched_scenes_with_vorticity_match_single_runs():
+    import torchsph
+
+    a = dam_break(
+        dim=2, particles=(6, 8), spacing=0.05, tank=(0.8, 0.6), dtype=torch.float64, vorticity=VorticityConfig()
+    )
+    alone = a.simulator().run(a.state, 12)
+    n, nb, st, b = a.state.num_particles, a.boundary.num_particles, a.state, a.boundary
+
+    def twice(t):
+        return torch.cat([t, t])
+
+    def ids(k):
+        return torch.cat([torch.zeros(k, dtype=torch.int64), torch.ones(k, dtype=torch.int64)])
+
+    both = torchsph.ParticleState(
+        positions=twice(st.positions),
+        velocities=twice(st.velocities),
+        masses=twice(st.masses),
+        particle_type=twice(st.particle_type),
+        active=twice(st.active),
+        batch=ids(n),
+    )
+    boundary = torchsph.BoundaryParticles(positions=twice(b.positions), mass=twice(b.mass), batch=ids(nb))
+    out = torchsph.Simulator(a.config, boundary, a.domain).run(both, 12)
+    assert out.vorticity.num_scenes == 2
+    assert torch.allclose(out.positions[:n], alone.positions, atol=1e-10)
+    assert torch.allclose(out.positions[n:], alone.positions, atol=1e-10)
+    assert torch.allclose(out.vorticity.particle_vorticity[n:], alone.vorticity.particle_vorticity, atol=1e-10)
+
+
+def test_vorticity_changes_the_flow_and_eps_zero_does_not():
+    plain = dam_break(dim=2, particles=(8, 10), spacing=0.05, tank=(1.0, 0.8), dtype=torch.float64)
+    ref = plain.simulator().run(plain.state, 30)
+    off = _run_with(VorticityConfig(eps=0.0))
+    on = _run_with(VorticityConfig(k_deform=0.0))
+    assert torch.allclose(off.positions, ref.positions, atol=1e-12)
+    assert (on.positions - ref.positions).abs().max() > 1e-6
+
+
+def _run_with(vort):
+    sc = dam_break(dim=2, particles=(8, 10), spacing=0.05, tank=(1.0, 0.8), dtype=torch.float64, vorticity=vort)
+    return sc.simulator().run(sc.state, 30)
+
+
+def test_cli_vorticity_flags(tmp_path):
+    from torchsph.cli import main
+
+    out = tmp_path / "run"
+    rc = main(
+        ["simulate", "dam_break", "--dim", "2", "--particles", "6x8", "--steps", "10", "--frame-every", "5"]
+        + ["--out", str(out), "--vorticity", "multilevel", "--vorticity-levels", "2", "--vorticity-eps", "0.5,0.1"]
+        + ["--quiet"]
+    )
+    assert rc == 0
+    assert main(["simulate", "dam_break", "--out", str(out), "--k-deform", "0.1"]) == 2  # needs --vorticity multilevel

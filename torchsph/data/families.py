@@ -1,0 +1,125 @@
+"""Scene families: random initial conditions of one trajectory, drawn from its own seed.
+
+Every trajectory ``(split, index, attempt)`` of a spec gets a seed from
+:func:`trajectory_seed` (a hash of the spec's ``trajectory_hash``, its ``seed``, the split,
+the index and the retry attempt) and a private ``torch.Generator``, so it can be regenerated alone,
+on any rank, in any order.
+
+Fluid particles lie on the global lattice ``(i + 1/2) * spacing`` of the box ``[0, size]``
+(which continues into the wall lattice, see :func:`torchsph.boundary.box_wall_points`).
+Families:
+
+* ``drops``: ``fluid.count`` blocks or balls (``fluid.shapes``) of random size
+  (``fluid.size``, the ball diameter from axis 0) at random places in ``fluid.region``,
+  each with a random uniform velocity (``fluid.velocity``). Overlapping shapes merge;
+  a lattice site covered twice keeps the first shape's velocity.
+* ``dam_break``: one block of random size in the corner at the origin.
+
+A spec's ``[obstacle]`` is kept clear by validation (``fluid.region`` may not overlap its
+bounding box), so the fluid never starts inside it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+
+import numpy as np
+import torch
+
+from .spec import DatasetSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryInit:
+    """Initial condition of one trajectory.
+
+    Attributes:
+        positions: ``(N, dim)`` float64 fluid positions in m.
+        velocities: ``(N, dim)`` float64 in m/s.
+        viscosity: kinematic viscosity in m^2/s.
+        seed: the generator seed it was drawn with.
+        params: JSON-serialisable description (shapes, sizes, velocities).
+    """
+
+    positions: torch.Tensor
+    velocities: torch.Tensor
+    viscosity: float
+    seed: int
+    params: dict
+
+
+def trajectory_seed(spec_hash: str, seed: int, split: str, index: int, attempt: int = 0) -> int:
+    """63-bit seed of trajectory ``index`` of ``split`` at retry ``attempt``."""
+    digest = hashlib.sha256(f"torchsph-dataset:{spec_hash}:{seed}:{split}:{index}:{attempt}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & ((1 << 63) - 1)
+
+
+def _uniform(g: torch.Generator, lo: float, hi: float) -> float:
+    return lo + (hi - lo) * float(torch.rand((), generator=g, dtype=torch.float64))
+
+
+def _integer(g: torch.Generator, lo: int, hi: int) -> int:
+    """Uniform integer in ``[lo, hi]`` (inclusive)."""
+    return int(torch.randint(lo, hi + 1, (1,), generator=g))
+
+
+def _lattice_extent(lo: float, hi: float, dx: float) -> tuple[int, int]:
+    """First and one-past-last lattice cell fully inside ``[lo, hi]``."""
+    return math.ceil(lo / dx - 1e-9), math.floor(hi / dx + 1e-9)
+
+
+def _shape_sites(shape: str, corner: list[int], counts: list[int]) -> np.ndarray:
+    """Integer lattice sites ``(M, dim)`` of a block or ball with the given corner and extent."""
+    axes = [np.arange(c0, c0 + c) for c0, c in zip(corner, counts)]
+    sites = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(counts))
+    if shape == "ball":
+        centre = np.array(corner, dtype=np.float64) + np.array(counts) / 2.0
+        r = counts[0] / 2.0
+        sites = sites[((sites + 0.5 - centre) ** 2).sum(1) <= r * r + 1e-9]
+    return sites
+
+
+def sample_trajectory(spec: DatasetSpec, split: str, index: int, attempt: int = 0) -> TrajectoryInit:
+    """Draw the initial condition of trajectory ``index`` of ``split`` (see the module docstring)."""
+    seed = trajectory_seed(spec.trajectory_hash, spec.values["seed"], split, index, attempt)
+    g = torch.Generator().manual_seed(seed)
+    fl, dim, dx = spec["fluid"], spec.dim, spec.spacing
+    box_cells = [round(s / dx) for s in spec["box"]["size"]]
+    n_shapes = _integer(g, *fl["count"])
+    all_sites, all_vel, shapes = [], [], []
+    for _ in range(n_shapes):
+        shape = fl["shapes"][_integer(g, 0, len(fl["shapes"]) - 1)]
+        if shape == "ball":
+            counts = [max(1, round(_uniform(g, *fl["size"][0]) / dx))] * dim
+        else:
+            counts = [max(1, round(_uniform(g, *fl["size"][a]) / dx)) for a in range(dim)]
+        corner = []
+        for a in range(dim):
+            if spec.values["family"] == "dam_break":
+                corner.append(0)
+                continue
+            first, stop = _lattice_extent(*fl["region"][a], dx)
+            counts[a] = min(counts[a], stop - first, box_cells[a])
+            corner.append(_integer(g, first, stop - counts[a]))
+        velocity = [_uniform(g, *fl["velocity"][a]) for a in range(dim)]
+        sites = _shape_sites(shape, corner, counts)
+        all_sites.append(sites)
+        all_vel.append(np.broadcast_to(np.array(velocity), sites.shape))
+        shapes.append({"shape": shape, "corner_m": [c * dx for c in corner], "cells": counts, "velocity": velocity})
+    sites = np.concatenate(all_sites)
+    vel = np.concatenate(all_vel)
+    key = np.zeros(sites.shape[0], dtype=np.int64)
+    for a in range(dim):  # lattice order, x slowest (as fluid_block's meshgrid)
+        key = key * (box_cells[a] + 1) + sites[:, a]
+    _, first = np.unique(key, return_index=True)  # sorted unique sites, first shape wins
+    positions = (sites[first].astype(np.float64) + 0.5) * dx
+    viscosity = _uniform(g, *spec["solver"]["viscosity"])
+    return TrajectoryInit(
+        positions=torch.from_numpy(positions),
+        velocities=torch.from_numpy(np.ascontiguousarray(vel[first], dtype=np.float64)),
+        viscosity=viscosity,
+        seed=seed,
+        params={"shapes": shapes, "viscosity": viscosity},
+    )

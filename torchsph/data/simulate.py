@@ -1,0 +1,276 @@
+"""Run trajectories of a spec, several at once in one batched state.
+
+:class:`BatchRun` assembles the members' fluid particles into one
+:class:`~torchsph.state.ParticleState` with a ``batch`` index (particles of different
+members never interact), replicates the box walls per member, and records every member's
+positions each ``write_every`` steps. An optional mesh obstacle (``[obstacle]``) joins the
+walls as Akinci boundary particles. Each member keeps its own viscosity (a per-particle
+viscosity block replaces the simulator's scalar one). The result of a member does not
+depend on which other members share its batch in the fixed-iteration PCISPH mode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..boundary import boundary_particles, box_wall_points, layers_to_fill_support
+from ..config import SPHConfig
+from ..errors import SimulationDiverged
+from ..forces import Viscosity
+from ..neighbors import NeighborSearch
+from ..prototype import prototype_mass
+from ..simulator import Simulator
+from ..state import BoundaryParticles, ParticleState, ParticleType
+from .families import TrajectoryInit
+from .spec import DatasetSpec, obstacle_mesh_path
+
+#: Sampled obstacles by spec hash (sampling a mesh surface takes a moment; every group reuses it).
+_OBSTACLES: dict[str, BoundaryParticles] = {}
+
+
+class MemberViscosity(nn.Module):
+    """Viscosity with one kinematic viscosity per particle: ``nu_i * a_visc(nu=1)``.
+
+    Args:
+        nu: ``(N,)`` kinematic viscosity per particle in m^2/s.
+        support_radius: ``h`` in m.
+        dim: 2 or 3.
+    """
+
+    def __init__(self, nu: torch.Tensor, support_radius: float, dim: int):
+        super().__init__()
+        self.unit = Viscosity(1.0, support_radius, dim)
+        self.register_buffer("nu", nu)
+
+    def forward(self, ctx) -> torch.Tensor:
+        acc = self.unit(ctx)
+        return self.nu.to(acc.dtype)[:, None] * acc
+
+
+def solver_config(spec: DatasetSpec) -> SPHConfig:
+    """The :class:`SPHConfig` of a spec (viscosity 0: members carry their own)."""
+    so = spec["solver"]
+    kwargs = {}
+    if so["support_ratio"] is not None:
+        kwargs["support_radius"] = so["support_ratio"] * so["spacing"]
+    kwargs.update(vorticity_options(spec))
+    return SPHConfig(
+        dim=spec.dim,
+        spacing=so["spacing"],
+        dt=so["dt"],
+        viscosity=0.0,
+        pressure_iterations=so["pressure_iterations"],
+        **kwargs,
+    )
+
+
+def vorticity_options(spec: DatasetSpec) -> dict:
+    """``{"vorticity": VorticityConfig(...)}`` for ``solver.vorticity = "multilevel"``, else ``{}``.
+
+    Imported at call time: a missing :mod:`torchsph.vorticity` is an error only for specs
+    that ask for it.
+    """
+    if spec["solver"]["vorticity"] == "none":
+        return {}
+    try:
+        from ..vorticity import VorticityConfig
+    except ImportError as exc:
+        raise ValueError(
+            "solver.vorticity = 'multilevel' needs torchsph.vorticity, which this installation lacks "
+            f"({exc}); use solver.vorticity = 'none'"
+        ) from None
+    if "vorticity" not in {f.name for f in dataclasses.fields(SPHConfig)}:
+        raise ValueError("solver.vorticity = 'multilevel' needs SPHConfig(vorticity=...), which this version lacks")
+    try:
+        return {"vorticity": VorticityConfig(**spec["vorticity"])}
+    except TypeError as exc:
+        raise ValueError(f"vorticity: {exc}") from None
+
+
+def wall_layers(config: SPHConfig) -> int:
+    return layers_to_fill_support(config.spacing, config.support_radius)
+
+
+def wall_points(spec: DatasetSpec, config: SPHConfig) -> torch.Tensor:
+    """Box wall particle positions ``(B, dim)`` float64 in m."""
+    lo = [0.0] * spec.dim
+    return box_wall_points(lo, spec["box"]["size"], config.spacing, layers=wall_layers(config), dtype=torch.float64)
+
+
+def obstacle_particles(spec: DatasetSpec, config: SPHConfig) -> BoundaryParticles | None:
+    """The spec's mesh obstacle as Akinci boundary particles (float64, own-sum masses), or ``None``."""
+    ob = spec["obstacle"]
+    if ob is None:
+        return None
+    if spec.hash not in _OBSTACLES:
+        from ..obstacles import default_obstacle, fit_mesh, obstacle_boundary
+
+        mesh = fit_mesh(obstacle_mesh_path(spec) or default_obstacle(), ob["size"], ob["centre"])
+        _OBSTACLES[spec.hash] = obstacle_boundary(
+            mesh, config.spacing, config.support_radius, config.rest_density, kernel=config.density_kernel
+        )
+    return _OBSTACLES[spec.hash]
+
+
+def solid_particles(spec: DatasetSpec, config: SPHConfig) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Box walls then the obstacle: positions ``(S, dim)`` float64 (m), Akinci masses ``(S,)``
+    (kg) and the number of wall particles (the first ones).
+
+    The walls continue the fluid lattice and get its lattice volume; the obstacle's one
+    sampled layer gets Akinci's own-sum volumes.
+    """
+    cfg = config
+    walls = wall_points(spec, cfg)
+    mass = prototype_mass(cfg.spacing, cfg.support_radius, cfg.dim, cfg.rest_density, cfg.density_kernel)
+    wall_mass = boundary_particles(walls, cfg.support_radius, cfg.rest_density, volume=mass / cfg.rest_density).mass
+    ob = obstacle_particles(spec, cfg)
+    if ob is None:
+        return walls, wall_mass, walls.shape[0]
+    return torch.cat([walls, ob.positions.double()]), torch.cat([wall_mass, ob.mass.double()]), walls.shape[0]
+
+
+def domain_box(spec: DatasetSpec) -> tuple[list[float], list[float]]:
+    """Box fluid centres stay in: the interior grown by half a spacing (m)."""
+    half = 0.5 * spec.spacing
+    return [-half] * spec.dim, [s + half for s in spec["box"]["size"]]
+
+
+def output_bounds(spec: DatasetSpec, config: SPHConfig) -> list[list[float]]:
+    """``bounds`` of the metadata: the fluid domain, or the wall shell when walls are written."""
+    if spec["box"]["walls_in_output"]:
+        pad = wall_layers(config) * spec.spacing
+        return [[-pad, s + pad] for s in spec["box"]["size"]]
+    lo, hi = domain_box(spec)
+    return [[a, b] for a, b in zip(lo, hi)]
+
+
+@dataclasses.dataclass
+class MemberResult:
+    """What one member of a batch produced.
+
+    Attributes:
+        positions: ``(T, N, dim)`` float32 in m: fluid, then the walls (when
+            ``box.walls_in_output``), then the obstacle (always).
+        particle_type: ``(N,)`` int64 torchsph ids.
+        density_error_mean, density_error_max: over frames, of the member's fluid
+            compression (fraction of rho0) measured at each written frame.
+    """
+
+    positions: np.ndarray
+    particle_type: np.ndarray
+    density_error_mean: float
+    density_error_max: float
+
+
+class BatchRun:
+    """Simulate ``inits`` together for ``spec.frames`` frames.
+
+    Args:
+        spec: the dataset spec.
+        inits: initial conditions, one per member.
+        device: torch device.
+        on_frame: optional ``on_frame(frame_index)`` after each written frame.
+    """
+
+    def __init__(self, spec: DatasetSpec, inits: list[TrajectoryInit], device="cpu", on_frame: Callable | None = None):
+        self.spec = spec
+        self.inits = inits
+        self.device = torch.device(device)
+        self.on_frame = on_frame
+        self.dtype = getattr(torch, spec["solver"]["dtype"])
+        self.config = solver_config(spec)
+        self.solid, self.solid_mass, n_walls = solid_particles(spec, self.config)
+        # written with the fluid: the walls if box.walls_in_output, the obstacle always
+        self.written_solid = self.solid[0 if spec["box"]["walls_in_output"] else n_walls :]
+
+    def _assemble(self) -> tuple[ParticleState, BoundaryParticles, torch.Tensor, torch.Tensor]:
+        """Batched fluid state, replicated solids, per-particle viscosity ``(N,)`` and member index ``(N,)``."""
+        cfg, dev, dt = self.config, self.device, self.dtype
+        sizes = [init.positions.shape[0] for init in self.inits]
+        member = torch.repeat_interleave(torch.arange(len(sizes)), torch.tensor(sizes))
+        x = torch.cat([i.positions for i in self.inits]).to(device=dev, dtype=dt)
+        v = torch.cat([i.velocities for i in self.inits]).to(device=dev, dtype=dt)
+        mass = prototype_mass(cfg.spacing, cfg.support_radius, cfg.dim, cfg.rest_density, cfg.density_kernel)
+        batch = member.to(dev) if len(sizes) > 1 else None
+        state = ParticleState.from_positions(x, mass, velocities=v, batch=batch)
+        ns, members = self.solid.shape[0], len(sizes)
+        solid_batch = torch.arange(members).repeat_interleave(ns).to(dev) if batch is not None else None
+        boundary = BoundaryParticles(
+            self.solid.repeat(members, 1).to(dev, dt), self.solid_mass.repeat(members).to(dev, dt), solid_batch
+        )
+        nu = torch.tensor([i.viscosity for i in self.inits], dtype=torch.float64)[member].to(dev)
+        return state, boundary, nu, member.to(dev)
+
+    def run(self) -> list[MemberResult]:
+        """Simulate; raises :class:`SimulationDiverged` (also for non-finite frames)."""
+        cfg, spec = self.config, self.spec
+        state, boundary, nu, member = self._assemble()
+        sim = Simulator(cfg, boundary, domain_box(spec)).to(self.device)
+        slot = next(k for k, f in enumerate(sim.forces) if isinstance(f, Viscosity))
+        sim.forces[slot] = MemberViscosity(nu, cfg.support_radius, cfg.dim).to(self.device)
+        meter = _DensityMeter(sim, state, member, len(self.inits))
+        frames = [state.positions.detach().cpu().numpy().astype(np.float32)]
+        errors = [meter(state)]
+
+        def on_chunk(step, st, stacked):
+            x = st.positions.detach().cpu().numpy().astype(np.float32)
+            if not np.isfinite(x).all():
+                raise SimulationDiverged(step, "nonfinite_positions", float("nan"))
+            frames.append(x)
+            errors.append(meter(st))
+            if self.on_frame is not None:
+                self.on_frame(len(frames) - 1)
+
+        we = spec.write_every
+        sim.run(state, (spec.frames - 1) * we, check_every=we, callback=on_chunk)
+        stacked = np.stack(frames)  # (T, N_total, dim)
+        err = np.stack(errors)  # (T, members, 2)
+        return [self._member(stacked, member.cpu().numpy(), k, err[:, k]) for k in range(len(self.inits))]
+
+    def _member(self, stacked, member, k, err) -> MemberResult:
+        pos = stacked[:, member == k]
+        types = np.full(pos.shape[1], int(ParticleType.FLUID), dtype=np.int64)
+        ns = self.written_solid.shape[0]
+        if ns:
+            solid = np.broadcast_to(self.written_solid.numpy().astype(np.float32), (pos.shape[0], ns, pos.shape[2]))
+            pos = np.concatenate([pos, solid], axis=1)
+            types = np.concatenate([types, np.full(ns, int(ParticleType.BOUNDARY), dtype=np.int64)])
+        return MemberResult(np.ascontiguousarray(pos), types, float(err[:, 0].mean()), float(err[:, 1].max()))
+
+
+class _DensityMeter:
+    """Per-member fluid compression ``max(rho / rho0 - 1, 0)``: mean and max, ``(members, 2)``."""
+
+    def __init__(self, sim: Simulator, state: ParticleState, member: torch.Tensor, members: int):
+        self.sim, self.member, self.members = sim, member, members
+        h = sim.config.support_radius
+        self.fluid = NeighborSearch(h, backend=sim.config.neighbor_backend)
+        self.solid = NeighborSearch(h, backend=sim.config.neighbor_backend)
+
+    def __call__(self, st: ParticleState) -> np.ndarray:
+        sim, x = self.sim, st.positions
+        fb = {} if st.batch is None else {"query_batch": st.batch, "source_batch": st.batch}
+        sb = {} if st.batch is None else {"query_batch": st.batch, "source_batch": sim.boundary_batch}
+        bpos = sim.boundary_positions.to(x.dtype)
+        for _ in range(8):
+            fluid = self.fluid(x, x, **fb)
+            solid = self.solid(x, bpos, **sb)
+            if not (bool(fluid.overflow) or bool(solid.overflow)):
+                break
+            self.fluid.fit(fluid)
+            self.solid.fit(solid)
+        rho = sim.density(x, st.masses, fluid, bpos, sim.boundary_mass.to(x.dtype), solid)
+        comp = (rho / sim.config.rest_density - 1.0).clamp(min=0.0).to(torch.float64)
+        n = torch.bincount(self.member, minlength=self.members).clamp(min=1).to(torch.float64)
+        mean = torch.zeros(self.members, dtype=torch.float64, device=x.device).index_add_(0, self.member, comp) / n
+        peak = torch.zeros(self.members, dtype=torch.float64, device=x.device).scatter_reduce_(
+            0, self.member, comp, "amax"
+        )
+        out = torch.stack([mean, peak], 1).cpu().numpy()
+        return np.where(np.isfinite(out), out, math.inf)

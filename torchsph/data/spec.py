@@ -1,0 +1,385 @@
+"""Dataset specs: TOML files describing a family of randomised scenes and the splits to write.
+
+A spec is validated key by key; every error names the offending key, e.g.
+``fluid.size[1]``. :func:`load_spec` returns a :class:`DatasetSpec` whose ``values`` is
+the fully resolved table (defaults filled in, ``[small]`` applied when asked); the sha256
+of its trajectory-defining part seeds every trajectory, so a trajectory depends on (spec,
+seed, split, index) only.
+
+Layout (all lengths in m, velocities in m/s, times in s; a range is ``[lo, hi]`` or a
+single number)::
+
+    name = "water_drop_2d"
+    family = "drops"            # "drops": blocks/balls anywhere; "dam_break": one block in the corner
+    dim = 2
+    seed = 0
+    [splits]      train = 100, valid = 10, test = 10
+    [trajectory]  frames = 1000, write_every = 5, batch_size = 8, max_retries = 3
+    [box]         size = [1.0, 1.0], walls_in_output = false
+    [solver]      spacing, dt, viscosity (range), pressure_iterations, support_ratio,
+                  vorticity = "none" | "multilevel", dtype = "float32" | "float64"
+    [vorticity]   keyword arguments of torchsph.vorticity.VorticityConfig (multilevel only)
+    [fluid]       count (range of ints), shapes = ["block", "ball"], size = [range per axis],
+                  velocity = [range per axis], region = [range per axis] (where blocks may lie)
+    [output]      formats = ["gns", "lagrangebench"], connectivity_radius
+    [obstacle]    optional, 3D: mesh = "default" (torchsph.obstacles.default_obstacle) or a mesh
+                  file relative to the spec, size (largest extent), centre; the fluid region
+                  must keep one spacing clear of its bounding box
+    [small]       the same tables, overriding the above for a quick run (``--small``)
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import os
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the tomli backport
+    import tomli as tomllib
+
+FAMILIES = ("drops", "dam_break")
+SHAPES = ("block", "ball")
+FORMATS = ("gns", "lagrangebench")
+VORTICITY = ("none", "multilevel")
+DTYPES = ("float32", "float64")
+
+#: Section -> key -> default (``REQUIRED`` where the spec must give it).
+REQUIRED = object()
+SCHEMA = {
+    "": {"name": "dataset", "family": REQUIRED, "dim": REQUIRED, "seed": 0},
+    "splits": {"train": REQUIRED, "valid": 0, "test": 0},
+    "trajectory": {"frames": REQUIRED, "write_every": 1, "batch_size": 1, "max_retries": 3},
+    "box": {"size": REQUIRED, "walls_in_output": False},
+    "solver": {
+        "spacing": REQUIRED,
+        "dt": REQUIRED,
+        "viscosity": 0.01,
+        "pressure_iterations": 3,
+        "support_ratio": None,
+        "vorticity": "none",
+        "dtype": "float32",
+    },
+    "vorticity": None,  # free-form table, checked by VorticityConfig itself
+    "fluid": {"count": 1, "shapes": ["block"], "size": REQUIRED, "velocity": None, "region": None},
+    "output": {"formats": list(FORMATS), "connectivity_radius": None},
+    "obstacle": {"mesh": "default", "size": REQUIRED, "centre": REQUIRED},  # optional table (3D only)
+}
+#: Tables that may be left out entirely.
+OPTIONAL_SECTIONS = ("obstacle",)
+#: Top-level keys that do not change what a trajectory is (see ``DatasetSpec.trajectory_hash``).
+NOT_IN_TRAJECTORY_HASH = ("name", "splits", "output")
+#: Frames a trajectory needs at least: one training window of 6 positions plus a target.
+MIN_FRAMES = 7
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetSpec:
+    """A validated, resolved spec.
+
+    Attributes:
+        values: nested dict of all keys (defaults filled, ranges as ``[lo, hi]`` floats).
+        hash: hex sha256 of the canonical JSON of ``values``.
+        trajectory_hash: the same over the keys a trajectory depends on (everything except
+            ``name``, ``splits``, ``output``, ``trajectory.batch_size`` and
+            ``trajectory.max_retries``): it seeds the trajectories, so adding trajectories
+            to a split or changing the output leaves existing trajectories as they were.
+        source: the TOML file it came from (or ``None``).
+        small: whether ``[small]`` was applied.
+    """
+
+    values: dict
+    hash: str
+    source: str | None = None
+    small: bool = False
+    trajectory_hash: str = ""
+
+    def __getitem__(self, section: str) -> dict:
+        return self.values[section]
+
+    @property
+    def dim(self) -> int:
+        return self.values["dim"]
+
+    @property
+    def frames(self) -> int:
+        return self.values["trajectory"]["frames"]
+
+    @property
+    def write_every(self) -> int:
+        return self.values["trajectory"]["write_every"]
+
+    @property
+    def spacing(self) -> float:
+        return self.values["solver"]["spacing"]
+
+    def split_sizes(self) -> dict[str, int]:
+        return {k: self.values["splits"][k] for k in ("train", "valid", "test")}
+
+
+def load_spec(path: str | os.PathLike, small: bool = False) -> DatasetSpec:
+    """Read and validate a TOML spec; ``small`` applies its ``[small]`` table.
+
+    A mesh file named by ``obstacle.mesh`` is resolved relative to the spec's folder and its
+    sha256 joins the spec (so the hash changes with the mesh, not with where it lies).
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return parse_spec(raw, small=small, source=str(path))
+
+
+def obstacle_mesh_path(spec: DatasetSpec) -> Path | None:
+    """The obstacle's mesh file, or ``None`` for the procedural default (or no obstacle)."""
+    ob = spec.values["obstacle"]
+    if ob is None or ob["mesh"] == "default":
+        return None
+    return _mesh_file(ob["mesh"], spec.source)
+
+
+def _mesh_file(mesh: str, source: str | None) -> Path:
+    path = Path(mesh)
+    if not path.is_absolute() and source is not None:
+        path = Path(source).parent / path
+    return path
+
+
+def parse_spec(raw: dict, small: bool = False, source: str | None = None) -> DatasetSpec:
+    """Validate a spec given as a nested dict (the parsed TOML)."""
+    raw = copy.deepcopy(raw)
+    overrides = raw.pop("small", None)
+    if small:
+        if overrides is None:
+            raise ValueError("--small was given but the spec has no [small] table")
+        if not isinstance(overrides, dict):
+            raise ValueError("small must be a table")
+        _check_keys(overrides, "small.")
+        raw = _deep_merge(raw, overrides)
+    values = _resolve(raw)
+    ob = values["obstacle"]
+    if ob is not None and ob["mesh"] != "default":
+        mesh = _mesh_file(ob["mesh"], source)
+        if not mesh.is_file():
+            raise ValueError(f"obstacle.mesh: no file {mesh}")
+        ob["mesh_sha256"] = hashlib.sha256(mesh.read_bytes()).hexdigest()
+    physics = {k: v for k, v in values.items() if k not in NOT_IN_TRAJECTORY_HASH}
+    physics["trajectory"] = {k: v for k, v in values["trajectory"].items() if k not in ("batch_size", "max_retries")}
+    return DatasetSpec(values, _digest(values), source, small, _digest(physics))
+
+
+def _digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "vorticity":
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _check_keys(raw: dict, prefix: str = "") -> None:
+    for key, value in raw.items():
+        if key in SCHEMA and key != "":
+            if not isinstance(value, dict):
+                raise ValueError(f"{prefix}{key} must be a table")
+            if SCHEMA[key] is None:
+                continue
+            for sub in value:
+                if sub not in SCHEMA[key]:
+                    raise ValueError(f"unknown key {prefix}{key}.{sub} (known: {', '.join(SCHEMA[key])})")
+        elif key not in SCHEMA[""]:
+            known = sorted(set(SCHEMA[""]) | {k for k in SCHEMA if k} | {"small"})
+            raise ValueError(f"unknown key {prefix}{key} (known: {', '.join(known)})")
+
+
+def _resolve(raw: dict) -> dict:
+    _check_keys(raw)
+    values: dict = {}
+    for section, keys in SCHEMA.items():
+        if keys is None:
+            table = raw.get(section, {})
+            values[section] = dict(table)
+            continue
+        if section in OPTIONAL_SECTIONS and section not in raw:
+            values[section] = None
+            continue
+        table = raw if section == "" else raw.get(section, {})
+        target = values if section == "" else values.setdefault(section, {})
+        for key, default in keys.items():
+            if key in table:
+                target[key] = copy.deepcopy(table[key])
+            elif default is REQUIRED:
+                raise ValueError(f"missing required key {_name(section, key)}")
+            else:
+                target[key] = copy.deepcopy(default)
+    _validate(values)
+    return values
+
+
+def _name(section: str, key: str) -> str:
+    return key if section == "" else f"{section}.{key}"
+
+
+def _int(value, name: str, lo: int | None = None, hi: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if lo is not None and value < lo:
+        raise ValueError(f"{name} must be >= {lo}, got {value}")
+    if hi is not None and value > hi:
+        raise ValueError(f"{name} must be <= {hi}, got {value}")
+    return value
+
+
+def _float(value, name: str, positive: bool = False, nonnegative: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value}")
+    if nonnegative and value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value}")
+    return float(value)
+
+
+def _range(value, name: str, nonnegative: bool = False) -> list[float]:
+    """A number or ``[lo, hi]`` with ``lo <= hi`` -> ``[lo, hi]`` floats."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        v = _float(value, name, nonnegative=nonnegative)
+        return [v, v]
+    if not isinstance(value, list) or len(value) != 2:
+        raise ValueError(f"{name} must be a number or a [lo, hi] pair, got {value!r}")
+    lo = _float(value[0], f"{name}[0]", nonnegative=nonnegative)
+    hi = _float(value[1], f"{name}[1]", nonnegative=nonnegative)
+    if lo > hi:
+        raise ValueError(f"{name} is an impossible range: lo={lo} > hi={hi}")
+    return [lo, hi]
+
+
+def _ranges(value, name: str, dim: int, nonnegative: bool = False) -> list[list[float]]:
+    if not isinstance(value, list) or len(value) != dim:
+        raise ValueError(f"{name} must be a list of {dim} ranges (one per axis), got {value!r}")
+    return [_range(v, f"{name}[{a}]", nonnegative) for a, v in enumerate(value)]
+
+
+def _validate(v: dict) -> None:
+    if not isinstance(v["name"], str) or not v["name"]:
+        raise ValueError(f"name must be a non-empty string, got {v['name']!r}")
+    if v["family"] not in FAMILIES:
+        raise ValueError(f"family must be one of {FAMILIES}, got {v['family']!r}")
+    dim = _int(v["dim"], "dim")
+    if dim not in (2, 3):
+        raise ValueError(f"dim must be 2 or 3, got {dim}")
+    _int(v["seed"], "seed", 0)
+    sp = v["splits"]
+    _int(sp["train"], "splits.train", 1)
+    _int(sp["valid"], "splits.valid", 0)
+    _int(sp["test"], "splits.test", 0)
+    tr = v["trajectory"]
+    _int(tr["frames"], "trajectory.frames", MIN_FRAMES)
+    _int(tr["write_every"], "trajectory.write_every", 1)
+    _int(tr["batch_size"], "trajectory.batch_size", 1)
+    _int(tr["max_retries"], "trajectory.max_retries", 0)
+
+    so = v["solver"]
+    dx = _float(so["spacing"], "solver.spacing", positive=True)
+    _float(so["dt"], "solver.dt", positive=True)
+    so["viscosity"] = _range(so["viscosity"], "solver.viscosity", nonnegative=True)
+    _int(so["pressure_iterations"], "solver.pressure_iterations", 1)
+    if so["support_ratio"] is not None:
+        _float(so["support_ratio"], "solver.support_ratio", positive=True)
+    if so["vorticity"] not in VORTICITY:
+        raise ValueError(f"solver.vorticity must be one of {VORTICITY}, got {so['vorticity']!r}")
+    if so["vorticity"] == "none" and v["vorticity"]:
+        raise ValueError("a [vorticity] table was given but solver.vorticity is 'none'")
+    if so["dtype"] not in DTYPES:
+        raise ValueError(f"solver.dtype must be one of {DTYPES}, got {so['dtype']!r}")
+
+    box = v["box"]
+    if not isinstance(box["size"], list) or len(box["size"]) != dim:
+        raise ValueError(f"box.size must be a list of {dim} lengths, got {box['size']!r}")
+    box["size"] = [_float(s, f"box.size[{a}]", positive=True) for a, s in enumerate(box["size"])]
+    for a, s in enumerate(box["size"]):
+        n = round(s / dx)
+        if n < 1 or abs(n * dx - s) > 1e-6 * s:
+            raise ValueError(f"box.size[{a}]={s} must be a whole number of solver.spacing={dx} steps")
+    if not isinstance(box["walls_in_output"], bool):
+        raise ValueError(f"box.walls_in_output must be true or false, got {box['walls_in_output']!r}")
+
+    fl = v["fluid"]
+    count = _range(fl["count"], "fluid.count")
+    if count[0] < 1 or any(c != int(c) for c in count):
+        raise ValueError(f"fluid.count must be whole numbers >= 1, got {fl['count']!r}")
+    fl["count"] = [int(count[0]), int(count[1])]
+    if v["family"] == "dam_break" and fl["count"] != [1, 1]:
+        raise ValueError(f"fluid.count must be 1 for family 'dam_break', got {fl['count']}")
+    if not isinstance(fl["shapes"], list) or not fl["shapes"] or any(s not in SHAPES for s in fl["shapes"]):
+        raise ValueError(f"fluid.shapes must be a non-empty list of {SHAPES}, got {fl['shapes']!r}")
+    if v["family"] == "dam_break" and fl["shapes"] != ["block"]:
+        raise ValueError(f"fluid.shapes must be ['block'] for family 'dam_break', got {fl['shapes']}")
+    fl["size"] = _ranges(fl["size"], "fluid.size", dim, nonnegative=True)
+    fl["velocity"] = _ranges(fl["velocity"] or [0.0] * dim, "fluid.velocity", dim)
+    fl["region"] = _ranges(fl["region"] or [[0.0, s] for s in box["size"]], "fluid.region", dim)
+    for a in range(dim):
+        lo, hi = fl["region"][a]
+        if lo < 0 or hi > box["size"][a] or hi <= lo:
+            raise ValueError(f"fluid.region[{a}]={fl['region'][a]} must lie inside the box [0, {box['size'][a]}]")
+        smin, smax = fl["size"][a]
+        if smin < dx:
+            raise ValueError(f"fluid.size[{a}] lower end {smin} is below one particle spacing ({dx})")
+        if smax > hi - lo + 1e-9:
+            raise ValueError(
+                f"fluid.size[{a}] up to {smax} m does not fit the box/region along axis {a} "
+                f"({hi - lo:g} m, see box.size and fluid.region)"
+            )
+        if "ball" in fl["shapes"] and fl["size"][0][1] > hi - lo + 1e-9:
+            raise ValueError(
+                f"fluid.size[0] (the ball diameter) up to {fl['size'][0][1]} m does not fit axis {a} "
+                f"of the region ({hi - lo:g} m)"
+            )
+
+    if v["obstacle"] is not None:
+        _validate_obstacle(v, dim, dx)
+
+    out = v["output"]
+    if not isinstance(out["formats"], list) or not out["formats"] or any(f not in FORMATS for f in out["formats"]):
+        raise ValueError(f"output.formats must be a non-empty list of {FORMATS}, got {out['formats']!r}")
+    if len(set(out["formats"])) != len(out["formats"]):
+        raise ValueError(f"output.formats lists a format twice: {out['formats']}")
+    if out["connectivity_radius"] is None:
+        out["connectivity_radius"] = 1.45 * dx  # LagrangeBench's choice
+    _float(out["connectivity_radius"], "output.connectivity_radius", positive=True)
+
+
+def _validate_obstacle(v: dict, dim: int, dx: float) -> None:
+    ob = v["obstacle"]
+    if dim != 3:
+        raise ValueError(f"obstacle needs dim = 3 (a triangle mesh), got dim = {dim}")
+    if not isinstance(ob["mesh"], str) or not ob["mesh"]:
+        raise ValueError(f"obstacle.mesh must be \"default\" or a mesh file path, got {ob['mesh']!r}")
+    size = _float(ob["size"], "obstacle.size", positive=True)
+    if not isinstance(ob["centre"], list) or len(ob["centre"]) != dim:
+        raise ValueError(f"obstacle.centre must be {dim} numbers, got {ob['centre']!r}")
+    centre = [_float(c, f"obstacle.centre[{a}]") for a, c in enumerate(ob["centre"])]
+    ob["centre"] = centre
+    box, region = v["box"]["size"], v["fluid"]["region"]
+    for a in range(dim):
+        if centre[a] - size / 2 < 0 or centre[a] + size / 2 > box[a]:
+            raise ValueError(f"obstacle.centre[{a}]={centre[a]} with obstacle.size={size} leaves the box (axis {a})")
+    apart = any(
+        region[a][0] >= centre[a] + size / 2 + dx or region[a][1] <= centre[a] - size / 2 - dx for a in range(dim)
+    )
+    if not apart:
+        raise ValueError(
+            "fluid.region overlaps the obstacle's bounding box (grown by one spacing): keep the fluid clear of it"
+        )

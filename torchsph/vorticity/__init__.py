@@ -1,0 +1,25 @@
+"""Multi-level vorticity (Jang et al.; DESIGN §2), one concept of the method per module.
+
+* :mod:`.config` -- :class:`VorticityConfig`;
+* :mod:`.grid` -- the uniform grid levels and their trilinear stencil;
+* :mod:`.p2g` -- particle-to-grid velocity scatter;
+* :mod:`.curl` -- finite-difference curl on the collocated grid;
+* :mod:`.deformation` -- per-cell PCA and the deformation rate ``D``;
+* :mod:`.confinement` -- the paper's and SPlisHSPlasH's confinement accelerations;
+* :mod:`.multilevel` -- :class:`MultiLevelVorticity`, composing them per step;
+* :mod:`.measure` -- SPH vorticity and enstrophy, independent of the grids.
+"""
+
+from .config import VorticityConfig
+from .measure import enstrophy, sph_vorticity
+from .multilevel import MultiLevelVorticity, VorticityDiagnostics, VorticityState, particle_vorticity
+
+__all__ = [
+    "MultiLevelVorticity",
+    "VorticityConfig",
+    "VorticityDiagnostics",
+    "VorticityState",
+    "enstrophy",
+    "particle_vorticity",
+    "sph_vorticity",
+]

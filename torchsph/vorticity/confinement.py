@@ -1,0 +1,83 @@
+"""Vorticity-confinement accelerations (DESIGN §2, "Confinement").
+
+Two forms, selected by :attr:`VorticityConfig.form`; both return accelerations in m/s^2
+and both take the particles' per-level vorticity ``w^l`` (1/s, ``(N, 3)`` in 3D or the
+out-of-plane ``(N, 1)`` in 2D):
+
+* ``"paper"`` (Jang et al.): ``a_i = sum_l eps_l (N_i x w_i^l / |w_i^l|)``, the paper's
+  force density ``f = rho eps (N x w/|w|)`` divided by ``rho``, with the location vector
+  ``N_i = (p_c - x_i) / |p_c - x_i|`` toward the vorticity-weighted centre of the
+  neighbourhood ``p_c = sum_j |w_j| x_j / sum_j |w_j|`` (``w = sum_l w^l``).
+* ``"splishsplash"`` (the standard form of SPlisHSPlasH): ``a_i = N_i x sum_l eps_l w_i^l``
+  with ``N = eta / |eta|`` and ``eta_i = sum_j (m_j / rho_i) |w_j| grad_i W_ij``.
+
+Every normalisation is guarded: a zero norm gives a zero direction (and a finite
+gradient), so particles with no vorticity or a symmetric neighbourhood feel no force.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..context import StepContext
+from ..kernels import safe_norm
+
+
+def safe_normalize(v: torch.Tensor) -> torch.Tensor:
+    """``v / |v|`` over the last axis, zero where ``|v| = 0`` (finite gradients)."""
+    n = safe_norm(v)
+    return v / torch.where(n > 0, n, torch.ones_like(n))[..., None]
+
+
+def cross_with_vorticity(n: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``n x w`` for ``n`` ``(N, dim)``; ``w`` is ``(N, 3)`` in 3D or the z component ``(N, 1)`` in 2D."""
+    if n.shape[-1] == 2:
+        return torch.cat([n[..., 1:2] * w, -n[..., 0:1] * w], -1)
+    return torch.linalg.cross(n, w, dim=-1)
+
+
+def location_vector(ctx: StepContext, vorticity: torch.Tensor, form: str) -> torch.Tensor:
+    """Unit location vectors ``N`` ``(N, dim)`` pointing toward stronger vorticity.
+
+    Args:
+        ctx: the step's context (fluid neighbour pairs, densities, masses).
+        vorticity: ``(N, 3)`` or ``(N, 1)`` total particle vorticity in 1/s.
+        form: ``"paper"`` or ``"splishsplash"``.
+    """
+    pairs = ctx.fluid_pairs
+    mag = safe_norm(vorticity)  # (N,)
+    mag_j = pairs.table.gather(mag)  # (N, K); padding gives 0
+    if form == "paper":
+        # p_c - x_i = sum_j |w_j| (x_j - x_i) / sum_j |w_j|; x_ij = x_i - x_j.
+        total = mag_j.sum(1)
+        shift = -(mag_j[..., None] * pairs.x_ij).sum(1) / torch.where(total > 0, total, torch.ones_like(total))[:, None]
+        return safe_normalize(shift)
+    if form == "splishsplash":
+        st = ctx.state
+        m_j = pairs.table.gather(st.masses)
+        eta = ((m_j * mag_j)[..., None] * pairs.grad_w).sum(1) / ctx.density[:, None]
+        return safe_normalize(eta)
+    raise ValueError(f"form must be 'paper' or 'splishsplash', got {form!r}")
+
+
+def confinement_acceleration(
+    ctx: StepContext, level_vorticity: list[torch.Tensor], eps: torch.Tensor, form: str
+) -> torch.Tensor:
+    """Confinement acceleration ``(N, dim)`` in m/s^2.
+
+    Args:
+        ctx: the step's context.
+        level_vorticity: per level (finest first) ``(N, 3)`` / ``(N, 1)`` particle vorticity.
+        eps: ``(levels,)`` strengths: m/s^2 for ``"paper"`` (it multiplies unit
+            vectors), m/s for ``"splishsplash"`` (it multiplies a vorticity in 1/s).
+        form: ``"paper"`` or ``"splishsplash"``.
+    """
+    total = torch.stack(level_vorticity).sum(0)
+    n = location_vector(ctx, total, form)
+    eps = eps.to(total.dtype)
+    if form == "paper":
+        acc = sum(eps[k] * cross_with_vorticity(n, safe_normalize(w)) for k, w in enumerate(level_vorticity))
+    else:
+        weighted = sum(eps[k] * w for k, w in enumerate(level_vorticity))
+        acc = cross_with_vorticity(n, weighted)
+    return torch.where(ctx.state.active[:, None], acc, torch.zeros_like(acc))

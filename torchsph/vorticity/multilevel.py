@@ -1,0 +1,274 @@
+"""The multi-level vorticity block (DESIGN §2): grids, P2G, curl, PCA, G2P, confinement.
+
+:class:`MultiLevelVorticity` is an ``nn.Module`` usable alone or composed into the
+:class:`~torchsph.Simulator` (``SPHConfig(vorticity=VorticityConfig(...))``). One call,
+per simulation step:
+
+1. for each level due for a refresh (level ``k`` every ``ratio**k`` steps, decided from
+   the host integer ``state.step``): scatter velocities to the grid, take the curl, run
+   the per-cell PCA and mask the curl to the deformable cells; other levels hold the
+   field of their last refresh;
+2. interpolate every level's masked vorticity trilinearly to the particles;
+3. return the confinement acceleration from the per-level particle vorticities.
+
+The carried :class:`VorticityState` (held fields, last eigenvalues) travels on
+``ParticleState.vorticity``, so a step stays a pure function of its input state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+from torch import nn
+
+from ..context import StepContext
+from .config import VorticityConfig
+from .confinement import confinement_acceleration
+from .curl import grid_curl
+from .deformation import cell_covariance, cell_eigenvalues, deformation_rate
+from .grid import GridLevel, multilevel_grids
+from .p2g import ParticleToGrid
+
+
+def _move(t: torch.Tensor, device, dtype) -> torch.Tensor:
+    return t.to(device=device, dtype=dtype if t.is_floating_point() else None)
+
+
+@dataclasses.dataclass(frozen=True)
+class LevelState:
+    """What one level holds between its refreshes (``M = scenes * cells``).
+
+    Attributes:
+        vorticity: ``(M, c)`` curl masked to the deformable cells, 1/s (``c`` = 3, or 1 in 2D).
+        eigenvalues: ``(M, dim)`` covariance eigenvalues at the last sample, m^2.
+        deformable: ``(M,)`` bool, cells marked deformable at the last sample.
+        occupied_count, deformable_count: 0-dim int64 counts at the last sample.
+        sampled: whether the level has been sampled (a previous sample exists).
+    """
+
+    vorticity: torch.Tensor
+    eigenvalues: torch.Tensor
+    deformable: torch.Tensor
+    occupied_count: torch.Tensor
+    deformable_count: torch.Tensor
+    sampled: bool = False
+
+    def to(self, device=None, dtype=None) -> LevelState:
+        return dataclasses.replace(
+            self, **{f.name: _move(getattr(self, f.name), device, dtype) for f in dataclasses.fields(self)[:5]}
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class VorticityState:
+    """Carried state of :class:`MultiLevelVorticity`.
+
+    Attributes:
+        levels: one :class:`LevelState` per level, finest first.
+        particle_vorticity: ``(N, c)`` total multi-level vorticity ``sum_l w^l`` at the
+            particles after the last step, 1/s.
+        num_scenes: scenes in the batch (fixes the grid buffers' sizes).
+    """
+
+    levels: tuple[LevelState, ...]
+    particle_vorticity: torch.Tensor
+    num_scenes: int = 1
+
+    def to(self, device=None, dtype=None) -> VorticityState:
+        return VorticityState(
+            levels=tuple(lv.to(device, dtype) for lv in self.levels),
+            particle_vorticity=_move(self.particle_vorticity, device, dtype),
+            num_scenes=self.num_scenes,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class VorticityDiagnostics:
+    """Per-step figures of the multi-level block, each ``(levels,)`` finest first.
+
+    Attributes:
+        occupied_cells: occupied cells at each level's last sample.
+        deformable_cells: deformable cells at each level's last sample.
+        cfl: ``max|v| dt_l / cell_l`` per level (the paper's per-level CFL number).
+        overflow: 0-dim bool: a level had more occupied cells than its eigen-solve
+            capacity this step (the step is invalid; the run loop grows and recomputes).
+    """
+
+    occupied_cells: torch.Tensor
+    deformable_cells: torch.Tensor
+    cfl: torch.Tensor
+    overflow: torch.Tensor
+
+
+class MultiLevelVorticity(nn.Module):
+    """Multi-level vorticity confinement of Jang et al.
+
+    Args:
+        config: :class:`VorticityConfig`.
+        support_radius: SPH ``h`` in m (the finest cell size).
+        spacing: particle spacing in m (scales the relative deformation threshold).
+        dt: simulation step in s.
+        domain: ``(lo, hi)`` box the grids span when ``config.box`` is ``None``.
+
+    Parameters and buffers: ``eps`` (``(levels,)`` ``nn.Parameter``, float64,
+    ``requires_grad=False`` by default, so it can be learned or differentiated) and
+    ``thresholds`` (``(levels,)`` buffer, the per-level deformation thresholds in m^2/s).
+    """
+
+    def __init__(self, config: VorticityConfig, support_radius: float, spacing: float, dt: float, domain=None):
+        super().__init__()
+        box = config.box if config.box is not None else domain
+        if box is None:
+            raise ValueError("multi-level vorticity needs a box for its grids: give VorticityConfig.box or a domain")
+        self.config = config
+        self.dt = float(dt)
+        self.grids: tuple[GridLevel, ...] = multilevel_grids(
+            box[0], box[1], support_radius, config.levels, config.ratio
+        )
+        self.eps = nn.Parameter(torch.tensor(config.eps, dtype=torch.float64), requires_grad=False)
+        dim = self.grids[0].dim
+        thresholds = config.thresholds(support_radius, spacing, dt, dim)
+        self.register_buffer("thresholds", torch.tensor(thresholds, dtype=torch.float64))
+        self.p2g = ParticleToGrid(config.weight, config.scatter)
+        #: eigen-solve capacity per level (cells); ``None`` solves every cell.
+        self.capacities: list[int | None] = [None] * config.levels
+
+    @property
+    def dim(self) -> int:
+        return self.grids[0].dim
+
+    def components(self) -> int:
+        """Vorticity components: 3 in 3D, 1 (out of plane) in 2D."""
+        return 3 if self.dim == 3 else 1
+
+    # ------------------------------------------------------------------ state
+    def initial_state(self, state) -> VorticityState:
+        """Empty carried state for ``state`` (reads the number of scenes: synchronises once)."""
+        x = state.positions
+        scenes = 1 if state.batch is None or state.batch.numel() == 0 else int(state.batch.max()) + 1
+        c, zero = self.components(), torch.zeros((), dtype=torch.int64, device=x.device)
+        levels = []
+        for g in self.grids:
+            m = scenes * g.num_cells
+            levels.append(
+                LevelState(
+                    vorticity=x.new_zeros((m, c)),
+                    eigenvalues=x.new_zeros((m, self.dim)),
+                    deformable=torch.zeros(m, dtype=torch.bool, device=x.device),
+                    occupied_count=zero,
+                    deformable_count=zero,
+                )
+            )
+        return VorticityState(tuple(levels), x.new_zeros((x.shape[0], c)), scenes)
+
+    def occupied_counts(self, state) -> list[int]:
+        """Occupied cells per level for ``state`` (synchronises; used to size capacities)."""
+        scenes = 1 if state.batch is None or state.batch.numel() == 0 else int(state.batch.max()) + 1
+        out = []
+        for g in self.grids:
+            _, count = cell_covariance(g, state.positions, state.active, state.batch, scenes)
+            out.append(int((count > 0).sum()))
+        return out
+
+    def fit_capacities(self, needed: list[int], headroom: float | None = None) -> bool:
+        """Grow the eigen-solve capacities to ``needed * headroom``; returns whether any grew."""
+        headroom = self.config.cell_headroom if headroom is None else headroom
+        changed = False
+        for k, n in enumerate(needed):
+            want = max(1, math.ceil(n * headroom))
+            if self.capacities[k] is None or self.capacities[k] < n:
+                self.capacities[k] = want
+                changed = True
+        return changed
+
+    # ------------------------------------------------------------------ the step
+    def refresh_level(
+        self, k: int, ctx: StepContext, held: LevelState, num_scenes: int, timer=None
+    ) -> tuple[LevelState, torch.Tensor]:
+        """Recompute level ``k`` from the particles: P2G, curl, PCA, mask. Returns ``(state, overflow)``."""
+        g, st = self.grids[k], ctx.state
+        shape = (num_scenes,) + g.shape
+        u, wsum = self.p2g(g, st.positions, st.velocities, st.active, st.batch, num_scenes)
+        defined = wsum > 0
+        _mark(timer, "vorticity_p2g")
+        curl = grid_curl(u.reshape(shape + (self.dim,)), defined.reshape(shape), g.cell_size)
+        curl = curl.reshape(-1, self.components())
+        _mark(timer, "vorticity_curl")
+        cov, count = cell_covariance(g, st.positions, st.active, st.batch, num_scenes)
+        eig = cell_eigenvalues(cov, count, self.capacities[k])
+        if held.sampled:
+            rate = deformation_rate(eig.eigenvalues, held.eigenvalues, self.dt * g.interval)
+            deformable = eig.occupied & (rate >= self.thresholds[k].to(rate.dtype))
+        else:
+            deformable = torch.zeros_like(eig.occupied)
+        masked = torch.where(deformable[:, None], curl, torch.zeros_like(curl))
+        _mark(timer, "vorticity_pca")
+        new = LevelState(
+            vorticity=masked,
+            eigenvalues=eig.eigenvalues,
+            deformable=deformable,
+            occupied_count=eig.occupied_count,
+            deformable_count=deformable.sum(),
+            sampled=True,
+        )
+        return new, eig.overflow
+
+    def interpolate(self, k: int, field: torch.Tensor, positions: torch.Tensor, scene) -> torch.Tensor:
+        """Trilinear interpolation of level ``k``'s ``(M, c)`` field to ``(N, c)`` particles."""
+        keys, w = self.grids[k].trilinear_stencil(positions, scene)
+        return (field[keys] * w[..., None]).sum(1)
+
+    def forward(
+        self, ctx: StepContext, vstate: VorticityState, timer=None
+    ) -> tuple[torch.Tensor, VorticityState, VorticityDiagnostics]:
+        """One step: ``(acceleration (N, dim) m/s^2, new state, diagnostics)``.
+
+        ``timer`` (a :class:`~torchsph.simulator.StageTimer`, benchmarks only) records the
+        stages ``vorticity_p2g``, ``_curl``, ``_pca``, ``_g2p`` and ``_force``.
+        """
+        st = ctx.state
+        levels, per_level, overflow = [], [], torch.zeros((), dtype=torch.bool, device=st.positions.device)
+        for k, g in enumerate(self.grids):
+            lv = vstate.levels[k]
+            if st.step % g.interval == 0:
+                lv, over = self.refresh_level(k, ctx, lv, vstate.num_scenes, timer)
+                overflow = overflow | over
+            levels.append(lv)
+            per_level.append(self.interpolate(k, lv.vorticity.to(st.positions.dtype), st.positions, st.batch))
+            _mark(timer, "vorticity_g2p")
+        acc = confinement_acceleration(ctx, per_level, self.eps, self.config.form)
+        total = torch.stack(per_level).sum(0)
+        speed = torch.where(st.active, st.velocities.detach().norm(dim=1), torch.zeros_like(st.masses))
+        vmax = speed.max() if speed.numel() else speed.new_zeros(())
+        cfl = torch.stack([vmax * (self.dt * g.interval) / g.cell_size for g in self.grids])
+        diag = VorticityDiagnostics(
+            occupied_cells=torch.stack([lv.occupied_count for lv in levels]),
+            deformable_cells=torch.stack([lv.deformable_count for lv in levels]),
+            cfl=cfl,
+            overflow=overflow,
+        )
+        _mark(timer, "vorticity_force")
+        return acc, VorticityState(tuple(levels), total, vstate.num_scenes), diag
+
+
+def _mark(timer, name: str) -> None:
+    if timer is not None:
+        timer.mark(name)
+
+
+def particle_vorticity(state) -> torch.Tensor:
+    """Multi-level vorticity at the particles after the last step, 1/s.
+
+    Returns ``(N, 3)`` (2D: ``(0, 0, w_z)``), zeros when the state carries no vorticity
+    (the method is off, or no step has run yet).
+    """
+    x = state.positions
+    vs = state.vorticity
+    if vs is None:
+        return x.new_zeros((x.shape[0], 3))
+    w = vs.particle_vorticity
+    if w.shape[1] == 1:
+        w = torch.cat([torch.zeros_like(w), torch.zeros_like(w), w], 1)
+    return w
