@@ -10,7 +10,7 @@ from torchsph.state import ParticleState
 from torchsph.vorticity import MultiLevelVorticity, VorticityConfig, particle_vorticity
 from torchsph.vorticity.confinement import confinement_acceleration, cross_with_vorticity, safe_normalize
 from torchsph.vorticity.curl import grid_curl
-from torchsph.vorticity.deformation import cell_covariance, cell_eigenvalues, deformation_rate
+from torchsph.vorticity.deformation import cell_covariance, cell_eigenvalues, deformable_cells
 from torchsph.vorticity.grid import GridLevel, multilevel_grids
 from torchsph.vorticity.p2g import ParticleToGrid, scatter_sum, torch_scatter_available
 
@@ -37,14 +37,6 @@ def test_trilinear_weights_partition_unity_and_reproduce_linear():
     assert torch.allclose(w.sum(1), torch.ones(500, dtype=torch.float64))
     centres = _centres(g).reshape(-1, 3)
     assert torch.allclose((centres[keys] * w[..., None]).sum(1), x, atol=1e-12)
-
-
-def test_relative_thresholds_follow_the_level_scale():
-    cfg = VorticityConfig(k_deform=0.5)
-    t = cfg.thresholds(0.1, 0.05, 0.002, 3)
-    assert t[0] == pytest.approx(0.5 * 8 * 0.01 / 12 / 0.002)
-    assert t[1] / t[0] == pytest.approx(2**4) and t[2] / t[1] == pytest.approx(2**4)
-    assert VorticityConfig(k_deform=0.5, k_deform_scale="absolute").thresholds(0.1, 0.05, 0.002, 3) == (0.5,) * 3
 
 
 @pytest.mark.parametrize(
@@ -129,6 +121,19 @@ def test_curl_of_rigid_rotation_is_twice_omega(level):
     assert torch.allclose(w, (2 * omega).expand_as(w), atol=1e-12)
 
 
+@pytest.mark.parametrize("weight", ["trilinear", "box"])
+def test_p2g_then_curl_of_particles_in_rigid_rotation(weight):
+    """A lattice in rigid rotation, scattered to the finest grid: interior curl = 2 Omega."""
+    g = multilevel_grids((0.0,) * 3, (1.0,) * 3, 0.1, 1, 2)[0]
+    x = fluid_block((0.0,) * 3, (20, 20, 20), 0.05, dtype=torch.float64)
+    omega = torch.tensor([0.4, -0.2, 0.9], dtype=torch.float64)
+    v = torch.linalg.cross(omega.expand_as(x), x - 0.5, dim=-1)
+    u, wsum = ParticleToGrid(weight, "native")(g, x, v, torch.ones(len(x), dtype=torch.bool))
+    w = grid_curl(u.reshape(1, 10, 10, 10, 3), (wsum > 0).reshape(1, 10, 10, 10), g.cell_size)[0]
+    inner = w[2:-2, 2:-2, 2:-2].reshape(-1, 3)
+    assert torch.allclose(inner, (2 * omega).expand_as(inner), atol=1e-9)
+
+
 def test_curl_2d_rigid_rotation_and_undefined_cells():
     g = multilevel_grids((0.0, 0.0), (1.0, 1.0), 0.1, 1, 2)[0]
     x = _centres(g)
@@ -159,13 +164,11 @@ def _every_axis_has_neighbour(defined):
     return ok
 
 
-@pytest.mark.parametrize("level", [0, 1, 2])
-def test_curl_taylor_green_second_order(level):
-    """Interior error of the 3D Taylor-Green vorticity falls ~4x per halving of the cell."""
+def test_curl_taylor_green_second_order():
+    """Interior error of the 3D Taylor-Green vorticity on the three levels of one grid set
+    (cells 2 pi / 64, / 32, / 16) falls ~4x per halving of the cell."""
     errors = []
-    for n in (16, 32):
-        size = 2 * math.pi / n
-        g = multilevel_grids((0.0,) * 3, (2 * math.pi,) * 3, size / 2**level, 3, 2)[level]
+    for g in reversed(multilevel_grids((0.0,) * 3, (2 * math.pi,) * 3, 2 * math.pi / 64, 3, 2)):
         x = _centres(g)
         a, b, c = x[..., 0], x[..., 1], x[..., 2]
         u = torch.stack(
@@ -187,8 +190,8 @@ def test_curl_taylor_green_second_order(level):
         w = grid_curl(u[None], torch.ones(u.shape[:-1], dtype=torch.bool)[None], g.cell_size)[0]
         inner = (slice(1, -1),) * 3
         errors.append((w[inner] - exact[inner]).abs().max().item())
-    order = math.log2(errors[0] / errors[1])
-    assert 1.8 < order < 2.2, errors
+    orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
+    assert all(1.8 < o < 2.2 for o in orders), errors
 
 
 # ---------------------------------------------------------------- PCA
@@ -199,6 +202,26 @@ def test_isotropic_cloud_has_equal_eigenvalues():
     cov, count = cell_covariance(g, x, torch.ones(6, dtype=torch.bool))
     lam = cell_eigenvalues(cov, count).eigenvalues[0]
     assert torch.allclose(lam, torch.full((3,), 2 * 0.04, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_closed_form_eigenvalues_match_eigvalsh(dim):
+    from torchsph.vorticity.deformation import closed_form_eigenvalues
+
+    torch.manual_seed(3)
+    a = torch.randn(2000, dim, dim, dtype=torch.float64)
+    a = a @ a.mT
+    a[:5] = torch.eye(dim, dtype=torch.float64) * 0.7  # isotropic
+    a[5:10] = 0.0  # empty cells
+    a[10, :, :] = torch.diag(torch.tensor([1.0, 1.0, 2.0][:dim], dtype=torch.float64))  # repeated pair
+    assert torch.allclose(closed_form_eigenvalues(a), torch.linalg.eigvalsh(a), atol=1e-9)
+    cov, count = a.float(), torch.ones(2000)
+    assert torch.allclose(
+        cell_eigenvalues(cov, count, solver="closed_form").eigenvalues,
+        cell_eigenvalues(cov, count, solver="eigvalsh").eigenvalues,
+        atol=1e-3,
+        rtol=1e-4,
+    )
 
 
 def test_eigen_solve_takes_only_occupied_cells_and_flags_overflow():
@@ -213,24 +236,23 @@ def test_eigen_solve_takes_only_occupied_cells_and_flags_overflow():
     assert bool(short.overflow)
 
 
-def _lattice_state(counts=(8, 8, 8), spacing=0.05, lo=0.3):
+def _lattice_state(counts=(8, 8, 8), spacing=0.05, lo=0.3):  # lo = 0.3: symmetric about the cell centres
     x = fluid_block((lo,) * len(counts), counts, spacing, dtype=torch.float64)
     return ParticleState.from_positions(x, 0.125)
 
 
-def _deformable_after(move, steps=1, k_deform=0.008, dt=0.002):
+def _deformable_after(move, steps=1, k_deform=0.008, dt=0.002, lo=0.3, scale="absolute"):
     """Cells of the finest level marked deformable after moving a lattice by ``move(x, t)``."""
-    config = VorticityConfig(levels=1, k_deform=k_deform, k_deform_scale="absolute")
-    block = MultiLevelVorticity(config, 0.1, 0.05, dt, ((0.0,) * 3, (1.6,) * 3))
-    st = _lattice_state()
+    config = VorticityConfig(levels=1, k_deform=k_deform, k_deform_scale=scale)
+    block = MultiLevelVorticity(config, 0.1, dt, ((0.0,) * 3, (1.6,) * 3))
+    st = _lattice_state(lo=lo)
     g = block.grids[0]
     cov, count = cell_covariance(g, st.positions, st.active)
     prev = cell_eigenvalues(cov, count).eigenvalues
     x = move(st.positions, steps * dt)
     cov, count = cell_covariance(g, x, st.active)
     eig = cell_eigenvalues(cov, count)
-    rate = deformation_rate(eig.eigenvalues, prev, steps * dt)
-    return int((eig.occupied & (rate >= block.thresholds[0])).sum())
+    return int(deformable_cells(eig.eigenvalues, prev, eig.occupied, steps * dt, block.k_deform, scale).sum())
 
 
 def test_rest_marks_nothing_expansion_marks_far_more_than_translation():
@@ -249,8 +271,18 @@ def test_rest_marks_nothing_expansion_marks_far_more_than_translation():
     expanded = _deformable_after(lambda x, t: x + (x - centre) * (speed / rmax) * t)
     print(f"deformable cells: rest {at_rest}, translation {translated}, expansion {expanded}")
     assert at_rest == 0
-    assert expanded > 0
-    assert translated < 0.5 * expanded
+    assert expanded == 64 and translated == 0
+
+
+def test_translation_of_an_off_centre_lattice_and_the_default_threshold():
+    """Off the cell centres (quarter-spacing shift) a translation changes the covariance to
+    first order (deformation docstring): at the low absolute threshold above it marks every
+    cell; the default relative threshold (15 % of a cell's variance per interval) marks none."""
+    shift = torch.tensor([0.5, 0.0, 0.0], dtype=torch.float64)
+    low = _deformable_after(lambda x, t: x + shift * t, lo=0.3125)
+    default = _deformable_after(lambda x, t: x + shift * t, lo=0.3125, k_deform=0.15, scale="relative")
+    print(f"off-centre translation: {low} cells at 0.008 m^2/s, {default} at the default threshold")
+    assert low == 64 and default == 0
 
 
 # ---------------------------------------------------------------- confinement
@@ -384,22 +416,25 @@ def test_eigen_capacity_overflow_grows_and_recomputes():
     assert torch.equal(out.positions, ref.positions)
 
 
-def test_gradcheck_of_the_vorticity_force():
-    """d(acceleration)/d(velocities, eps) in float64 on a small 2D system."""
+@pytest.mark.parametrize("dim,form,step", [(2, "paper", 0), (3, "paper", 1), (3, "splishsplash", 0)])
+def test_gradcheck_of_the_vorticity_force(dim, form, step):
+    """d(acceleration)/d(velocities, eps) in float64 on a small system; step 1 holds level 1."""
     torch.manual_seed(1)
+    particles, tank = ((5, 6), (0.6, 0.6)) if dim == 2 else ((3, 4, 3), (0.4, 0.4, 0.3))
     scene = dam_break(
-        dim=2,
-        particles=(5, 6),
+        dim=dim,
+        particles=particles,
         spacing=0.05,
-        tank=(0.6, 0.6),
+        tank=tank,
         dtype=torch.float64,
-        vorticity=VorticityConfig(levels=2, k_deform=0.0, eps=(0.8, 0.3)),
+        vorticity=VorticityConfig(levels=2, k_deform=0.0, eps=(0.8, 0.3), form=form),
     )
     sim = scene.simulator()
     state = scene.state
     state = state.replace(velocities=0.3 * torch.randn_like(state.velocities))
     state, _ = sim(state)  # give both levels a previous sample
-    state = state.replace(step=0)
+    state, _ = sim(state.replace(step=0))
+    state = state.replace(step=step)
     from torchsph.context import StepContext
     from torchsph.pairs import pair_geometry
 
@@ -496,3 +531,15 @@ def test_cli_vorticity_flags(tmp_path):
     )
     assert rc == 0
     assert main(["simulate", "dam_break", "--out", str(out), "--k-deform", "0.1"]) == 2  # needs --vorticity multilevel
+
+
+def test_enstrophy_diagnostic_is_measured_or_marked_not_measured():
+    import torchsph
+
+    scene = _small_scene(dim=2)
+    plain = dam_break(dim=2, particles=(12, 16), spacing=0.05, tank=(1.2, 1.2))
+    state = plain.state.replace(velocities=torch.randn_like(plain.state.velocities))
+    _, on = plain.simulator()(state)
+    _, off = torchsph.Simulator(plain.config, plain.boundary, plain.domain, track_enstrophy=False)(state)
+    assert float(on.enstrophy) > 0 and math.isnan(float(off.enstrophy))
+    assert scene.config.vorticity is not None

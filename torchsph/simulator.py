@@ -45,7 +45,8 @@ class StepDiagnostics:
         kinetic_energy: ``sum m |v|^2 / 2`` in J (J/m in 2D).
         enstrophy: ``(1/2) sum V |w|^2`` of the SPH vorticity at the step start
             (:func:`torchsph.vorticity.enstrophy`), m^3/s^2 (m^2/s^2 in 2D); the same
-            yardstick with and without the multi-level method.
+            yardstick with and without the multi-level method; NaN when the simulator
+            was built with ``track_enstrophy=False``.
         particles_outside: active particles outside the domain box (after the
             projection of ``enforce_domain``; non-finite positions count as outside).
         wall_corrections: particles that crossed the domain box this step and were
@@ -153,6 +154,9 @@ class Simulator(nn.Module):
             particles with too few neighbours to build pressure crossed the single wall
             layer (59 of 44,649 in 1 s without it). Each projection is counted in the
             ``wall_corrections`` diagnostic, so the leak rate stays visible.
+        track_enstrophy: compute the ``enstrophy`` diagnostic every step (an extra SPH
+            curl: about a tenth of a plain step on the reference dam break); ``False``
+            reports NaN ("not measured"), as dataset generation does.
     """
 
     def __init__(
@@ -163,6 +167,7 @@ class Simulator(nn.Module):
         extra_forces: list[nn.Module] | None = None,
         mass: float | None = None,
         enforce_domain: bool = True,
+        track_enstrophy: bool = True,
     ):
         super().__init__()
         self.config = config
@@ -190,7 +195,7 @@ class Simulator(nn.Module):
         self.integrator = SymplecticEuler(config.dt)
         self.vorticity = None
         if config.vorticity is not None:
-            self.vorticity = MultiLevelVorticity(config.vorticity, h, config.spacing, config.dt, domain)
+            self.vorticity = MultiLevelVorticity(config.vorticity, h, config.dt, domain)
         self.has_boundary = boundary is not None and boundary.num_particles > 0
         if self.has_boundary:
             if boundary.positions.shape[1] != dim:
@@ -209,6 +214,7 @@ class Simulator(nn.Module):
         else:
             self.domain_lo = self.domain_hi = None
         self.enforce_domain = bool(enforce_domain) and domain is not None
+        self.track_enstrophy = bool(track_enstrophy)
         # Periodic axes (config.periodic) wrap around the domain box: minimum-image searches
         # and pair geometry, positions wrapped back after each step (_enforce_domain).
         self.periodic_box = None
@@ -297,7 +303,8 @@ class Simulator(nn.Module):
         new = self.integrator(state, acc_np + pres.acceleration)
         new, corrections = self._enforce_domain(new)
         new = new.replace(step=state.step + 1, vorticity=vstate)
-        diag = self._diagnostics(new, pres, fluid, solid, rho, corrections, enstrophy(ctx).detach(), vdiag)
+        ens = enstrophy(ctx).detach() if self.track_enstrophy else rho.new_full((), float("nan"))
+        diag = self._diagnostics(new, pres, fluid, solid, rho, corrections, ens, vdiag)
         if timer is not None:
             timer.mark("integrate")
         return new, diag
@@ -422,7 +429,7 @@ class Simulator(nn.Module):
             )
 
     def _check_level_cfl(self, stacked: dict[str, torch.Tensor], first_step: int) -> None:
-        """Warn (once per run of violations) when a vorticity level exceeds ``k_cfl``."""
+        """Warn (once per simulator) when a vorticity level exceeds ``k_cfl``."""
         if self.vorticity is None or getattr(self, "_cfl_warned", False):
             return
         k_cfl = self.config.vorticity.k_cfl

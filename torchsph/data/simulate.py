@@ -211,7 +211,7 @@ class BatchRun:
         """Simulate; raises :class:`SimulationDiverged` (also for non-finite frames)."""
         cfg, spec = self.config, self.spec
         state, boundary, nu, member = self._assemble()
-        sim = Simulator(cfg, boundary, domain_box(spec)).to(self.device)
+        sim = Simulator(cfg, boundary, domain_box(spec), track_enstrophy=False).to(self.device)
         slot = next(k for k, f in enumerate(sim.forces) if isinstance(f, Viscosity))
         sim.forces[slot] = MemberViscosity(nu, cfg.support_radius, cfg.dim).to(self.device)
         meter = _DensityMeter(sim, state, member, len(self.inits))

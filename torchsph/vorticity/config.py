@@ -39,17 +39,20 @@ class VorticityConfig:
             ``f = rho eps (N x w/|w|)`` is applied as the acceleration ``f / rho``.
         k_deform: deformation threshold. A cell is deformable when the change of its
             covariance eigenvalues over the level's interval,
-            ``D = |lambda(t) - lambda(t - dt_l)| / dt_l`` (m^2/s), is at least the
-            level's threshold. The paper gives no value. With ``k_deform_scale =
-            "relative"`` (default) ``k_deform`` is dimensionless and the threshold of
-            level ``l`` is ``k_deform * lambda_ref_l / dt_l``, where ``lambda_ref_l =
-            (cell_l / spacing)^dim * cell_l^2 / 12`` is the per-axis covariance of a
-            uniformly filled cell: one number then means the same relative deformation on
-            every level and at every resolution (``D`` grows like ``cell^(dim+1)``, a
-            factor 16 per level in 3D at ratio 2, so a single absolute threshold marks
-            either nearly every coarse cell or no fine one). With ``"absolute"`` (the
-            paper's literal reading) ``k_deform`` is in m^2/s, the same on every level.
-            The default 0.25 was chosen on the reference dam break (README).
+            ``D = |lambda(t) - lambda(t - dt_l)| / dt_l`` (m^2/s), reaches a threshold.
+            The paper gives no value. With ``k_deform_scale = "relative"`` (default)
+            ``k_deform`` is dimensionless: the cell is deformable when
+            ``D dt_l >= k_deform * max(tr Cov(t), tr Cov(t - dt_l))``, i.e. when that
+            fraction of its total variance changes within the interval. Because every
+            level has the same CFL number (``cell_l / dt_l`` is the same), the fraction of
+            a cell's particles that cross its faces per interval is level-independent, and
+            one number marks comparable shares of cells on every level and at any
+            resolution; ``D`` itself grows roughly like ``cell^(dim+1)``, so one absolute
+            threshold marks nearly every coarse cell or no fine one (measured on the dam
+            break: median ``D`` 0.2-0.5, 4-5 and about 29 m^2/s on the three levels). With
+            ``"absolute"`` (the paper's literal reading) ``k_deform`` is in m^2/s, the same
+            on every level. The default 0.15 was chosen on the reference dam break
+            (README, "Multi-level vorticity").
         k_deform_scale: ``"relative"`` or ``"absolute"`` (see ``k_deform``).
         k_cfl: the per-level CFL bound ``max|v| dt_l / cell_l <= k_cfl``; a violation is
             reported as a warning by :meth:`torchsph.Simulator.run`.
@@ -61,6 +64,12 @@ class VorticityConfig:
         scatter: ``"auto"`` (torch-scatter when installed, else native), ``"native"``
             (``Tensor.index_add``) or ``"torch_scatter"``.
         box: optional ``(lo, hi)`` box the grids span; default: the simulation domain.
+        eigen_solver: ``"auto"`` (``torch.linalg.eigvalsh`` on CPU, the closed form
+            elsewhere, since ``eigvalsh`` synchronises a CUDA device with the host),
+            ``"eigvalsh"`` or ``"closed_form"`` (:mod:`torchsph.vorticity.deformation`).
+        vorticity_floor: in the paper form, ``w / max(|w|, floor)`` replaces ``w / |w|``
+            (1/s), so that round-off vorticity in a deformable cell gets a force (and a
+            gradient) proportional to it rather than the full ``eps``.
         cell_headroom: factor on the occupied-cell count when the eigen-solve capacity
             is sized (the run loop grows it on overflow and recomputes the steps).
     """
@@ -68,13 +77,15 @@ class VorticityConfig:
     levels: int = 3
     ratio: int = 2
     eps: tuple[float, ...] | float | None = None
-    k_deform: float = 0.25
+    k_deform: float = 0.15
     k_deform_scale: str = "relative"
     k_cfl: float = 1.0
     form: str = "paper"
     weight: str = "trilinear"
     scatter: str = "auto"
     box: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    eigen_solver: str = "auto"
+    vorticity_floor: float = 1e-3
     cell_headroom: float = 1.5
 
     def __post_init__(self) -> None:
@@ -96,28 +107,18 @@ class VorticityConfig:
         check_positive("k_deform", self.k_deform, allow_zero=True)
         check_positive("k_cfl", self.k_cfl)
         check_positive("cell_headroom", self.cell_headroom)
+        check_positive("vorticity_floor", self.vorticity_floor)
         for name, value, allowed in (
             ("form", self.form, CONFINEMENT_FORMS),
             ("weight", self.weight, P2G_WEIGHTS),
             ("scatter", self.scatter, SCATTER_BACKENDS),
             ("k_deform_scale", self.k_deform_scale, ("relative", "absolute")),
+            ("eigen_solver", self.eigen_solver, ("auto", "eigvalsh", "closed_form")),
         ):
             if value not in allowed:
                 raise ValueError(f"vorticity {name} must be one of {allowed}, got {value!r}")
         if self.cell_headroom < 1.0:
             raise ValueError(f"cell_headroom must be >= 1, got {self.cell_headroom!r}")
-
-    def thresholds(self, support_radius: float, spacing: float, dt: float, dim: int) -> tuple[float, ...]:
-        """Deformation threshold of each level in m^2/s, finest first (see ``k_deform``)."""
-        out = []
-        for k in range(self.levels):
-            if self.k_deform_scale == "absolute":
-                out.append(float(self.k_deform))
-                continue
-            cell = support_radius * self.ratio**k
-            reference = (cell / spacing) ** dim * cell * cell / 12.0
-            out.append(float(self.k_deform) * reference / (dt * self.ratio**k))
-        return tuple(out)
 
     def intervals(self) -> tuple[int, ...]:
         """Refresh interval of each level in steps, finest first: ``ratio**k``."""

@@ -60,8 +60,14 @@ def location_vector(ctx: StepContext, vorticity: torch.Tensor, form: str) -> tor
     raise ValueError(f"form must be 'paper' or 'splishsplash', got {form!r}")
 
 
+def floored_direction(w: torch.Tensor, floor: float) -> torch.Tensor:
+    """``w / max(|w|, floor)`` over the last axis: the unit direction, scaled down below ``floor``."""
+    n = safe_norm(w)
+    return w / torch.clamp(n, min=floor)[..., None]
+
+
 def confinement_acceleration(
-    ctx: StepContext, level_vorticity: list[torch.Tensor], eps: torch.Tensor, form: str
+    ctx: StepContext, level_vorticity: list[torch.Tensor], eps: torch.Tensor, form: str, floor: float = 1e-3
 ) -> torch.Tensor:
     """Confinement acceleration ``(N, dim)`` in m/s^2.
 
@@ -71,12 +77,13 @@ def confinement_acceleration(
         eps: ``(levels,)`` strengths: m/s^2 for ``"paper"`` (it multiplies unit
             vectors), m/s for ``"splishsplash"`` (it multiplies a vorticity in 1/s).
         form: ``"paper"`` or ``"splishsplash"``.
+        floor: 1/s; the paper form uses ``w / max(|w|, floor)`` for ``w / |w|``.
     """
     total = torch.stack(level_vorticity).sum(0)
     n = location_vector(ctx, total, form)
     eps = eps.to(total.dtype)
     if form == "paper":
-        acc = sum(eps[k] * cross_with_vorticity(n, safe_normalize(w)) for k, w in enumerate(level_vorticity))
+        acc = sum(eps[k] * cross_with_vorticity(n, floored_direction(w, floor)) for k, w in enumerate(level_vorticity))
     else:
         weighted = sum(eps[k] * w for k, w in enumerate(level_vorticity))
         acc = cross_with_vorticity(n, weighted)

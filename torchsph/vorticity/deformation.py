@@ -18,11 +18,25 @@ more occupied cells than ``capacity`` raise the returned overflow flag, and
 :meth:`torchsph.Simulator.run` then grows the capacity and recomputes the steps. The PCA
 is a detector, not a differentiable quantity: it runs on detached positions (the
 eigenvalue gradient is undefined for repeated eigenvalues, e.g. an isotropic cloud).
+
+Eigen-solvers (:attr:`VorticityConfig.eigen_solver`): ``"eigvalsh"`` is the batched LAPACK /
+cuSOLVER ``torch.linalg.eigvalsh``; PyTorch documents that on CUDA it synchronises the
+device with the host (it checks the solver's error codes), so ``"auto"`` uses it on CPU
+and the closed-form solution for symmetric 2x2 / 3x3 matrices (``"closed_form"``, pure
+tensor arithmetic: the trigonometric method for 3x3; the paper, too, solved its 3x3
+eigenvalues with "a simple kernel") on other devices.
+
+The covariance is taken about the cell *centre*, as in the paper, so it is not invariant
+under translation: moving a cell's particles by ``delta`` changes it by
+``2 delta (sum d)^T + n delta delta^T`` (``d``: offsets from the centre), first order in
+``delta`` unless the particles sit symmetrically about the centre, and a particle crossing
+a face changes it by about ``(cell/2)^2``. The threshold has to be read with that in mind.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
@@ -74,13 +88,57 @@ def cell_covariance(
     return cov, scatter_sum(on, keys, size)
 
 
-def cell_eigenvalues(cov: torch.Tensor, count: torch.Tensor, capacity: int | None = None) -> CellEigenvalues:
+def closed_form_eigenvalues(a: torch.Tensor) -> torch.Tensor:
+    """Ascending eigenvalues ``(..., d)`` of symmetric ``(..., d, d)`` matrices, ``d`` = 2 or 3.
+
+    Pure tensor arithmetic (no solver, no host synchronisation). 3x3: the trigonometric
+    solution of the characteristic cubic (Smith 1961), with the cosine argument clamped to
+    [-1, 1]; an isotropic matrix returns its mean diagonal three times.
+    """
+    d = a.shape[-1]
+    if d == 2:
+        mean = 0.5 * (a[..., 0, 0] + a[..., 1, 1])
+        half = 0.5 * (a[..., 0, 0] - a[..., 1, 1])
+        rad = (half * half + a[..., 0, 1] * a[..., 0, 1]).sqrt()
+        return torch.stack([mean - rad, mean + rad], -1)
+    if d != 3:
+        raise ValueError(f"closed-form eigenvalues need 2x2 or 3x3 matrices, got {tuple(a.shape[-2:])}")
+    q = (a[..., 0, 0] + a[..., 1, 1] + a[..., 2, 2]) / 3.0
+    off = a[..., 0, 1] ** 2 + a[..., 0, 2] ** 2 + a[..., 1, 2] ** 2
+    diag = (a[..., 0, 0] - q) ** 2 + (a[..., 1, 1] - q) ** 2 + (a[..., 2, 2] - q) ** 2
+    p = ((diag + 2.0 * off) / 6.0).sqrt()
+    isotropic = p <= 1e-30 * q.abs().clamp(min=1e-30)
+    safe_p = torch.where(isotropic, torch.ones_like(p), p)
+    eye = torch.eye(3, dtype=a.dtype, device=a.device)
+    b = (a - q[..., None, None] * eye) / safe_p[..., None, None]
+    r = (torch.linalg.det(b) / 2.0).clamp(-1.0, 1.0)
+    phi = torch.acos(r) / 3.0
+    largest = q + 2.0 * p * torch.cos(phi)
+    smallest = q + 2.0 * p * torch.cos(phi + 2.0 * math.pi / 3.0)
+    middle = 3.0 * q - largest - smallest
+    out = torch.stack([smallest, middle, largest], -1)
+    return torch.where(isotropic[..., None], q[..., None].expand_as(out), out)
+
+
+def resolve_eigen_solver(solver: str, device: torch.device) -> str:
+    """``"auto"`` -> ``"eigvalsh"`` on CPU, ``"closed_form"`` elsewhere (no host synchronisation)."""
+    if solver == "auto":
+        return "eigvalsh" if device.type == "cpu" else "closed_form"
+    if solver not in ("eigvalsh", "closed_form"):
+        raise ValueError(f"eigen_solver must be 'auto', 'eigvalsh' or 'closed_form', got {solver!r}")
+    return solver
+
+
+def cell_eigenvalues(
+    cov: torch.Tensor, count: torch.Tensor, capacity: int | None = None, solver: str = "auto"
+) -> CellEigenvalues:
     """Sorted eigenvalues of the occupied cells' covariances, solved in a compacted batch.
 
     Args:
         cov: ``(M, dim, dim)`` symmetric covariances.
         count: ``(M,)`` particles per cell.
         capacity: how many cells the eigen-solve takes; ``None`` takes all ``M``.
+        solver: ``"auto"``, ``"eigvalsh"`` or ``"closed_form"`` (module docstring).
     """
     m = cov.shape[0]
     cap = m if capacity is None else max(1, min(int(capacity), m))
@@ -88,7 +146,11 @@ def cell_eigenvalues(cov: torch.Tensor, count: torch.Tensor, capacity: int | Non
     n_occ = occupied.sum()
     # Occupied cells first, in cell order; the tail of the buffer is empty cells (Cov = 0).
     order = torch.argsort((~occupied).to(torch.int8), stable=True)[:cap]
-    lam = torch.linalg.eigvalsh(cov[order])
+    batch = cov[order]
+    if resolve_eigen_solver(solver, cov.device) == "eigvalsh":
+        lam = torch.linalg.eigvalsh(batch)
+    else:
+        lam = closed_form_eigenvalues(batch)
     lam = lam * occupied[order, None].to(lam.dtype)
     eig = cov.new_zeros((m, cov.shape[-1])).index_copy(0, order, lam)
     return CellEigenvalues(eigenvalues=eig, occupied=occupied, occupied_count=n_occ, overflow=n_occ > cap)
@@ -98,3 +160,27 @@ def deformation_rate(eigenvalues: torch.Tensor, previous: torch.Tensor, interval
     """``D = |lambda - lambda_prev| / dt_l`` per cell, ``(M,)`` in m^2/s."""
     diff = eigenvalues - previous
     return (diff * diff).sum(-1).sqrt() / interval_s
+
+
+def deformable_cells(
+    eigenvalues: torch.Tensor,
+    previous: torch.Tensor,
+    occupied: torch.Tensor,
+    interval_s: float,
+    k_deform: torch.Tensor,
+    scale: str = "relative",
+) -> torch.Tensor:
+    """``(M,)`` bool: occupied cells whose deformation reaches the threshold.
+
+    ``scale="relative"``: ``D dt_l >= k_deform * max(tr Cov(t), tr Cov(t - dt_l))`` (the
+    fraction of the cell's variance that changed within the interval);
+    ``"absolute"``: ``D >= k_deform`` in m^2/s (:class:`VorticityConfig`).
+    """
+    rate = deformation_rate(eigenvalues, previous, interval_s)
+    k_deform = k_deform.to(rate.dtype)
+    if scale == "relative":
+        variance = torch.maximum(eigenvalues.sum(-1), previous.sum(-1))
+        return occupied & (rate * interval_s >= k_deform * variance)
+    if scale == "absolute":
+        return occupied & (rate >= k_deform)
+    raise ValueError(f"scale must be 'relative' or 'absolute', got {scale!r}")

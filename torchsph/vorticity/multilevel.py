@@ -27,7 +27,7 @@ from ..context import StepContext
 from .config import VorticityConfig
 from .confinement import confinement_acceleration
 from .curl import grid_curl
-from .deformation import cell_covariance, cell_eigenvalues, deformation_rate
+from .deformation import cell_covariance, cell_eigenvalues, deformable_cells
 from .grid import GridLevel, multilevel_grids
 from .p2g import ParticleToGrid
 
@@ -108,16 +108,15 @@ class MultiLevelVorticity(nn.Module):
     Args:
         config: :class:`VorticityConfig`.
         support_radius: SPH ``h`` in m (the finest cell size).
-        spacing: particle spacing in m (scales the relative deformation threshold).
         dt: simulation step in s.
         domain: ``(lo, hi)`` box the grids span when ``config.box`` is ``None``.
 
     Parameters and buffers: ``eps`` (``(levels,)`` ``nn.Parameter``, float64,
     ``requires_grad=False`` by default, so it can be learned or differentiated) and
-    ``thresholds`` (``(levels,)`` buffer, the per-level deformation thresholds in m^2/s).
+    ``k_deform`` (0-dim buffer; dimensionless or m^2/s, see :class:`VorticityConfig`).
     """
 
-    def __init__(self, config: VorticityConfig, support_radius: float, spacing: float, dt: float, domain=None):
+    def __init__(self, config: VorticityConfig, support_radius: float, dt: float, domain=None):
         super().__init__()
         box = config.box if config.box is not None else domain
         if box is None:
@@ -128,9 +127,7 @@ class MultiLevelVorticity(nn.Module):
             box[0], box[1], support_radius, config.levels, config.ratio
         )
         self.eps = nn.Parameter(torch.tensor(config.eps, dtype=torch.float64), requires_grad=False)
-        dim = self.grids[0].dim
-        thresholds = config.thresholds(support_radius, spacing, dt, dim)
-        self.register_buffer("thresholds", torch.tensor(thresholds, dtype=torch.float64))
+        self.register_buffer("k_deform", torch.tensor(float(config.k_deform), dtype=torch.float64))
         self.p2g = ParticleToGrid(config.weight, config.scatter)
         #: eigen-solve capacity per level (cells); ``None`` solves every cell.
         self.capacities: list[int | None] = [None] * config.levels
@@ -197,10 +194,16 @@ class MultiLevelVorticity(nn.Module):
         curl = curl.reshape(-1, self.components())
         _mark(timer, "vorticity_curl")
         cov, count = cell_covariance(g, st.positions, st.active, st.batch, num_scenes)
-        eig = cell_eigenvalues(cov, count, self.capacities[k])
+        eig = cell_eigenvalues(cov, count, self.capacities[k], self.config.eigen_solver)
         if held.sampled:
-            rate = deformation_rate(eig.eigenvalues, held.eigenvalues, self.dt * g.interval)
-            deformable = eig.occupied & (rate >= self.thresholds[k].to(rate.dtype))
+            deformable = deformable_cells(
+                eig.eigenvalues,
+                held.eigenvalues,
+                eig.occupied,
+                self.dt * g.interval,
+                self.k_deform,
+                self.config.k_deform_scale,
+            )
         else:
             deformable = torch.zeros_like(eig.occupied)
         masked = torch.where(deformable[:, None], curl, torch.zeros_like(curl))
@@ -238,7 +241,7 @@ class MultiLevelVorticity(nn.Module):
             levels.append(lv)
             per_level.append(self.interpolate(k, lv.vorticity.to(st.positions.dtype), st.positions, st.batch))
             _mark(timer, "vorticity_g2p")
-        acc = confinement_acceleration(ctx, per_level, self.eps, self.config.form)
+        acc = confinement_acceleration(ctx, per_level, self.eps, self.config.form, self.config.vorticity_floor)
         total = torch.stack(per_level).sum(0)
         speed = torch.where(st.active, st.velocities.detach().norm(dim=1), torch.zeros_like(st.masses))
         vmax = speed.max() if speed.numel() else speed.new_zeros(())
