@@ -385,3 +385,18 @@ def test_nonfinite_points_on_a_periodic_axis_overflow(device, backend):
     active[3] = False  # an inactive point may hold anything
     t = find_neighbors(bad, bad, 0.3, 32, 512, backend=backend, box=box, query_active=active, source_active=active)
     assert not bool(t.overflow)
+
+
+@pytest.mark.parametrize("backend", ["torch", "compiled"])
+def test_all_inactive_points_give_an_empty_table_without_overflow(backend):
+    from torchsph.neighbors import available_backends
+
+    if backend not in available_backends():
+        pytest.skip(f"{backend} backend not available")
+    x = torch.rand(10, 3)
+    off = torch.zeros(10, dtype=torch.bool)
+    t = find_neighbors(x, x, 0.3, 8, 64, backend=backend, query_active=off, source_active=off)
+    assert not bool(t.overflow) and int(t.count.sum()) == 0
+    table = SortedCellTable.build(x, 0.3, source_active=off)
+    t = query_cell_table(table, x, 8, 64, backend=backend)
+    assert not bool(t.overflow) and int(t.count.sum()) == 0

@@ -227,6 +227,13 @@ def _masked_bounds(x: torch.Tensor, active: torch.Tensor | None):
     return lo, hi
 
 
+def _any_active(x: torch.Tensor, active: torch.Tensor | None) -> torch.Tensor:
+    """0-dim bool: ``x`` has an active point (with no active point the bounds are +-inf)."""
+    if active is None:
+        return torch.full((), x.shape[0] > 0, dtype=torch.bool, device=x.device)
+    return active.any()
+
+
 def _grid(lo: torch.Tensor, hi: torch.Tensor, radius: float, periodic_lo, periodic_length):
     """Grid ``(3, dim)`` float64 rows ``(lo, cell size, cells)`` and a ``bad`` flag.
 
@@ -344,6 +351,7 @@ class SortedCellTable:
         else:
             lo, hi = _masked_bounds(source, source_active)
         grid, bad = _grid(lo, hi, radius, plo, plen)
+        bad = bad & _any_active(source, source_active)  # all inactive: an empty, valid table
         n_batches = 1 if source_batch is None or ns == 0 else int(source_batch.max()) + 1
         if ns and (bool(bad) or float(grid[2].prod()) * n_batches > _MAX_CELLS):
             raise ValueError("source: positions must be finite and span fewer than 2**62 cells of size radius")
@@ -513,6 +521,8 @@ def neighbors_torch(
     qlo, qhi = _masked_bounds(query, query_active)
     slo, shi = _masked_bounds(source, source_active)
     grid, bad = _grid(torch.minimum(qlo, slo), torch.maximum(qhi, shi), radius, periodic_lo, periodic_length)
+    # Infinite bounds with no active point at all are an empty table, not an overflow.
+    bad = bad & (_any_active(query, query_active) | _any_active(source, source_active))
     strides, n_cells = _strides(grid)
     n_batches = torch.ones((), dtype=torch.int64, device=query.device)
     if source_batch is not None:
