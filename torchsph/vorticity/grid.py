@@ -13,6 +13,7 @@ particles of different scenes never share a cell.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 
@@ -47,24 +48,27 @@ class GridLevel:
         """Row-major strides of the flat cell index, one per axis."""
         return tuple(math.prod(self.shape[a + 1 :]) for a in range(self.dim))
 
+    def constants(self, device, dtype=torch.float64) -> _GridConstants:
+        """The level's small constant tensors on ``device`` (cached: built once per device
+        and dtype, so a step makes no host-to-device copies, which CUDA graphs forbid)."""
+        return _grid_constants(self, torch.device(device), dtype)
+
     def cell_of(self, x: torch.Tensor) -> torch.Tensor:
         """``(N, dim)`` integer cell coordinates containing ``x`` ``(N, dim)``, clamped to the grid."""
-        o = x.new_tensor(self.origin)
-        hi = torch.tensor(self.shape, device=x.device) - 1
-        c = torch.floor((x.detach() - o) / self.cell_size).to(torch.int64)
-        return torch.minimum(torch.maximum(c, torch.zeros_like(c)), hi)
+        k = self.constants(x.device, x.dtype)
+        c = torch.floor((x.detach() - k.origin) / self.cell_size).to(torch.int64)
+        return torch.minimum(torch.maximum(c, torch.zeros_like(c)), k.last_cell)
 
     def flat(self, cell: torch.Tensor, scene: torch.Tensor | None = None) -> torch.Tensor:
         """Flat keys ``(...,)`` of integer cell coordinates ``(..., dim)``, offset by ``scene``."""
-        key = (cell * torch.tensor(self.strides(), device=cell.device)).sum(-1)
+        key = (cell * self.constants(cell.device).strides).sum(-1)
         if scene is not None:
             key = key + scene * self.num_cells
         return key
 
     def centers(self, cell: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
         """Cell-centre positions ``(..., dim)`` in m of integer cell coordinates ``(..., dim)``."""
-        o = torch.tensor(self.origin, dtype=dtype, device=cell.device)
-        return o + (cell.to(dtype) + 0.5) * self.cell_size
+        return self.constants(cell.device, dtype).origin + (cell.to(dtype) + 0.5) * self.cell_size
 
     def trilinear_stencil(self, x: torch.Tensor, scene: torch.Tensor | None = None):
         """Multilinear (bi-/trilinear) weights of ``x`` ``(N, dim)`` on the cell centres.
@@ -74,21 +78,39 @@ class GridLevel:
         are differentiable in ``x``. Corners beyond the grid are clamped onto its edge
         cells (constant extension), so every weight lands in a real cell.
         """
-        dim = self.dim
-        o = x.new_tensor(self.origin)
-        g = (x - o) / self.cell_size - 0.5
+        k = self.constants(x.device, x.dtype)
+        g = (x - k.origin) / self.cell_size - 0.5
         base = torch.floor(g.detach())
         frac = g - base
         base = base.to(torch.int64)
-        hi = torch.tensor(self.shape, device=x.device) - 1
         keys, weights = [], []
-        for corner in itertools.product((0, 1), repeat=dim):
-            off = torch.tensor(corner, device=x.device)
-            cell = torch.minimum(torch.maximum(base + off, torch.zeros_like(base)), hi)
+        for off in k.corners:
+            cell = torch.minimum(torch.maximum(base + off, torch.zeros_like(base)), k.last_cell)
             w = torch.where(off.bool(), frac, 1.0 - frac).prod(-1)
             keys.append(self.flat(cell, scene))
             weights.append(w)
         return torch.stack(keys, 1), torch.stack(weights, 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class _GridConstants:
+    origin: torch.Tensor  # (dim,) float
+    last_cell: torch.Tensor  # (dim,) int64, shape - 1
+    strides: torch.Tensor  # (dim,) int64
+    corners: tuple[torch.Tensor, ...]  # 2**dim (dim,) int64 offsets in {0, 1}
+
+
+@functools.lru_cache(maxsize=256)
+def _grid_constants(level: GridLevel, device: torch.device, dtype: torch.dtype) -> _GridConstants:
+    def ints(values):
+        return torch.tensor(values, dtype=torch.int64, device=device)
+
+    return _GridConstants(
+        origin=torch.tensor(level.origin, dtype=dtype, device=device),
+        last_cell=ints(level.shape) - 1,
+        strides=ints(level.strides()),
+        corners=tuple(ints(c) for c in itertools.product((0, 1), repeat=level.dim)),
+    )
 
 
 def multilevel_grids(lo, hi, support_radius: float, levels: int, ratio: int) -> tuple[GridLevel, ...]:
