@@ -361,9 +361,9 @@ def test_level_refresh_schedule(monkeypatch):
     calls = []
     original = sim.vorticity.refresh_level
 
-    def spy(k, ctx, held, num_scenes, timer=None):
+    def spy(k, ctx, *args):
         calls.append((ctx.state.step, k))
-        return original(k, ctx, held, num_scenes, timer)
+        return original(k, ctx, *args)
 
     monkeypatch.setattr(sim.vorticity, "refresh_level", spy)
     state = scene.state

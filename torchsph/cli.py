@@ -20,11 +20,16 @@ from .simulator import StageTimer
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
+def _number_tuple(cast, sep: str):
+    """argparse type: ``"33x41x33"`` / ``"1.0,0.15"`` -> a tuple of ``cast`` values."""
+    return lambda s: tuple(cast(v) for v in s.split(sep))
+
+
 def _scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dim", type=int, default=3, choices=(2, 3), help="spatial dimension")
     p.add_argument(
         "--particles",
-        type=lambda s: tuple(int(v) for v in s.split("x")),
+        type=_number_tuple(int, "x"),
         default=None,
         help="fluid block counts per axis, e.g. 33x41x33 (default: the scene's)",
     )
@@ -42,11 +47,11 @@ def _scene_args(p: argparse.ArgumentParser) -> None:
     v.add_argument("--vorticity-ratio", type=int, default=None, help="cell-size / interval ratio r (default 2)")
     v.add_argument(
         "--vorticity-eps",
-        type=lambda s: tuple(float(e) for e in s.split(",")),
+        type=_number_tuple(float, ","),
         default=None,
         help="confinement strength per level, finest first, m/s^2 (default 1.0,0.15,0.01)",
     )
-    v.add_argument("--k-deform", type=float, default=None, help="deformation threshold (default 0.25, relative)")
+    v.add_argument("--k-deform", type=float, default=None, help="deformation threshold (default 0.15, relative)")
     v.add_argument("--vorticity-form", default=None, choices=("paper", "splishsplash"), help="confinement form")
 
 

@@ -167,6 +167,7 @@ def frame_fields(sim, state: ParticleState) -> tuple[torch.Tensor, torch.Tensor,
     from .context import StepContext
     from .pairs import pair_geometry
     from .vorticity import particle_vorticity, sph_vorticity
+    from .vorticity.measure import vorticity_as_3d
 
     h = sim.config.support_radius
     fluid, solid = sim._tables(state)
@@ -187,7 +188,4 @@ def frame_fields(sim, state: ParticleState) -> tuple[torch.Tensor, torch.Tensor,
         rest_density=sim.config.rest_density,
         dt=sim.config.dt,
     )
-    w = sph_vorticity(ctx)
-    if w.shape[1] == 1:
-        w = torch.cat([torch.zeros_like(w), torch.zeros_like(w), w], 1)
-    return rho, w, "sph_curl"
+    return rho, vorticity_as_3d(sph_vorticity(ctx)), "sph_curl"

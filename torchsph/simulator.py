@@ -57,7 +57,7 @@ class StepDiagnostics:
         boundary_candidates_max: what the tables needed (used to grow them).
         occupied_cells, deformable_cells: ``(levels,)`` int64 counts per vorticity
             level (finest first) at each level's last sample; ``(0,)`` without vorticity.
-        level_cfl: ``(levels,)`` per-level CFL numbers ``max|v| dt_l / cell_l``.
+        level_cfl: ``(levels,)`` per-level CFL numbers ``max|v| dt_l / cell_l`` after the step.
         vorticity_overflow: a level's eigen-solve capacity was too small (the step is
             invalid; :meth:`Simulator.run` grows it and recomputes).
         density: ``(N,)`` per-particle density at the step start (kg/m^dim); not
@@ -366,7 +366,7 @@ class Simulator(nn.Module):
             boundary_candidates_max=zero if solid is None else solid.max_candidates,
             occupied_cells=no_levels if vdiag is None else vdiag.occupied_cells,
             deformable_cells=no_levels if vdiag is None else vdiag.deformable_cells,
-            level_cfl=no_levels.to(v.dtype) if vdiag is None else vdiag.cfl.detach(),
+            level_cfl=no_levels.to(v.dtype) if vdiag is None else self.vorticity.level_cfl(max_speed.detach()),
             vorticity_overflow=zero.bool() if vdiag is None else vdiag.overflow,
             density=rho,
             pressure=pres.pressure,

@@ -67,7 +67,12 @@ def floored_direction(w: torch.Tensor, floor: float) -> torch.Tensor:
 
 
 def confinement_acceleration(
-    ctx: StepContext, level_vorticity: list[torch.Tensor], eps: torch.Tensor, form: str, floor: float = 1e-3
+    ctx: StepContext,
+    level_vorticity: list[torch.Tensor],
+    eps: torch.Tensor,
+    form: str,
+    floor: float = 1e-3,
+    total: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Confinement acceleration ``(N, dim)`` in m/s^2.
 
@@ -78,8 +83,10 @@ def confinement_acceleration(
             vectors), m/s for ``"splishsplash"`` (it multiplies a vorticity in 1/s).
         form: ``"paper"`` or ``"splishsplash"``.
         floor: 1/s; the paper form uses ``w / max(|w|, floor)`` for ``w / |w|``.
+        total: ``sum_l w^l`` when the caller has it already.
     """
-    total = torch.stack(level_vorticity).sum(0)
+    if total is None:
+        total = torch.stack(level_vorticity).sum(0)
     n = location_vector(ctx, total, form)
     eps = eps.to(total.dtype)
     if form == "paper":

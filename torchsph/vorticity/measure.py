@@ -37,6 +37,13 @@ def sph_vorticity(ctx: StepContext) -> torch.Tensor:
     return torch.where(st.active[:, None], w, torch.zeros_like(w))
 
 
+def vorticity_as_3d(w: torch.Tensor) -> torch.Tensor:
+    """``(N, 3)`` vorticity from ``(N, 3)`` or the 2D out-of-plane ``(N, 1)`` (put in z)."""
+    if w.shape[1] == 1:
+        return torch.cat([torch.zeros_like(w), torch.zeros_like(w), w], 1)
+    return w
+
+
 def enstrophy(ctx: StepContext, vorticity: torch.Tensor | None = None) -> torch.Tensor:
     """``(1/2) sum_i V_i |w_i|^2`` with ``V_i = m_i / rho_i``: 0-dim, m^3/s^2 (m^2/s^2 in 2D)."""
     w = sph_vorticity(ctx) if vorticity is None else vorticity
@@ -44,4 +51,4 @@ def enstrophy(ctx: StepContext, vorticity: torch.Tensor | None = None) -> torch.
     return 0.5 * (volume * (w * w).sum(-1)).sum()
 
 
-__all__ = ["cross_with_vorticity", "enstrophy", "sph_vorticity"]
+__all__ = ["cross_with_vorticity", "enstrophy", "sph_vorticity", "vorticity_as_3d"]

@@ -29,6 +29,7 @@ from .confinement import confinement_acceleration
 from .curl import grid_curl
 from .deformation import cell_covariance, cell_eigenvalues, deformable_cells
 from .grid import GridLevel, multilevel_grids
+from .measure import vorticity_as_3d
 from .p2g import ParticleToGrid
 
 
@@ -91,14 +92,12 @@ class VorticityDiagnostics:
     Attributes:
         occupied_cells: occupied cells at each level's last sample.
         deformable_cells: deformable cells at each level's last sample.
-        cfl: ``max|v| dt_l / cell_l`` per level (the paper's per-level CFL number).
         overflow: 0-dim bool: a level had more occupied cells than its eigen-solve
             capacity this step (the step is invalid; the run loop grows and recomputes).
     """
 
     occupied_cells: torch.Tensor
     deformable_cells: torch.Tensor
-    cfl: torch.Tensor
     overflow: torch.Tensor
 
 
@@ -181,13 +180,25 @@ class MultiLevelVorticity(nn.Module):
         return changed
 
     # ------------------------------------------------------------------ the step
+    def level_cfl(self, max_speed: torch.Tensor) -> torch.Tensor:
+        """``(levels,)`` per-level CFL numbers ``max|v| dt_l / cell_l`` (the paper's check).
+
+        With cell size and interval both growing by ``ratio`` they are all equal to the
+        SPH CFL number ``max|v| dt / h``; they are reported per level as the paper states
+        the condition per level.
+        """
+        return torch.stack([max_speed * (self.dt * g.interval / g.cell_size) for g in self.grids])
+
     def refresh_level(
-        self, k: int, ctx: StepContext, held: LevelState, num_scenes: int, timer=None
+        self, k: int, ctx: StepContext, held: LevelState, num_scenes: int, timer=None, stencil=None
     ) -> tuple[LevelState, torch.Tensor]:
-        """Recompute level ``k`` from the particles: P2G, curl, PCA, mask. Returns ``(state, overflow)``."""
+        """Recompute level ``k`` from the particles: P2G, curl, PCA, mask. Returns ``(state, overflow)``.
+
+        ``stencil``: the level's trilinear stencil of the particles, if already computed.
+        """
         g, st = self.grids[k], ctx.state
         shape = (num_scenes,) + g.shape
-        u, wsum = self.p2g(g, st.positions, st.velocities, st.active, st.batch, num_scenes)
+        u, wsum = self.p2g(g, st.positions, st.velocities, st.active, st.batch, num_scenes, stencil)
         defined = wsum > 0
         _mark(timer, "vorticity_p2g")
         curl = grid_curl(u.reshape(shape + (self.dim,)), defined.reshape(shape), g.cell_size)
@@ -218,9 +229,11 @@ class MultiLevelVorticity(nn.Module):
         )
         return new, eig.overflow
 
-    def interpolate(self, k: int, field: torch.Tensor, positions: torch.Tensor, scene) -> torch.Tensor:
-        """Trilinear interpolation of level ``k``'s ``(M, c)`` field to ``(N, c)`` particles."""
-        keys, w = self.grids[k].trilinear_stencil(positions, scene)
+    @staticmethod
+    def interpolate(field: torch.Tensor, stencil: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        """Trilinear interpolation of a level's ``(M, c)`` field to ``(N, c)`` particles
+        through its stencil ``(keys, weights)``, both ``(N, 2**dim)``."""
+        keys, w = stencil
         return (field[keys] * w[..., None]).sum(1)
 
     def forward(
@@ -235,21 +248,21 @@ class MultiLevelVorticity(nn.Module):
         levels, per_level, overflow = [], [], torch.zeros((), dtype=torch.bool, device=st.positions.device)
         for k, g in enumerate(self.grids):
             lv = vstate.levels[k]
+            # One stencil per level and step serves the P2G scatter and the transfer back.
+            stencil = g.trilinear_stencil(st.positions, st.batch)
             if st.step % g.interval == 0:
-                lv, over = self.refresh_level(k, ctx, lv, vstate.num_scenes, timer)
+                lv, over = self.refresh_level(k, ctx, lv, vstate.num_scenes, timer, stencil)
                 overflow = overflow | over
             levels.append(lv)
-            per_level.append(self.interpolate(k, lv.vorticity.to(st.positions.dtype), st.positions, st.batch))
+            per_level.append(self.interpolate(lv.vorticity.to(st.positions.dtype), stencil))
             _mark(timer, "vorticity_g2p")
-        acc = confinement_acceleration(ctx, per_level, self.eps, self.config.form, self.config.vorticity_floor)
         total = torch.stack(per_level).sum(0)
-        speed = torch.where(st.active, st.velocities.detach().norm(dim=1), torch.zeros_like(st.masses))
-        vmax = speed.max() if speed.numel() else speed.new_zeros(())
-        cfl = torch.stack([vmax * (self.dt * g.interval) / g.cell_size for g in self.grids])
+        acc = confinement_acceleration(
+            ctx, per_level, self.eps, self.config.form, self.config.vorticity_floor, total=total
+        )
         diag = VorticityDiagnostics(
             occupied_cells=torch.stack([lv.occupied_count for lv in levels]),
             deformable_cells=torch.stack([lv.deformable_count for lv in levels]),
-            cfl=cfl,
             overflow=overflow,
         )
         _mark(timer, "vorticity_force")
@@ -271,7 +284,4 @@ def particle_vorticity(state) -> torch.Tensor:
     vs = state.vorticity
     if vs is None:
         return x.new_zeros((x.shape[0], 3))
-    w = vs.particle_vorticity
-    if w.shape[1] == 1:
-        w = torch.cat([torch.zeros_like(w), torch.zeros_like(w), w], 1)
-    return w
+    return vorticity_as_3d(vs.particle_vorticity)

@@ -75,6 +75,7 @@ class ParticleToGrid(nn.Module):
         active: torch.Tensor,
         scene: torch.Tensor | None = None,
         num_scenes: int = 1,
+        stencil: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Scatter velocities onto ``level``.
 
@@ -82,6 +83,8 @@ class ParticleToGrid(nn.Module):
             positions, velocities: ``(N, dim)`` in m and m/s.
             active: ``(N,)`` bool; inactive particles contribute nothing.
             scene: optional ``(N,)`` int64 scene index; ``num_scenes`` scenes in all.
+            stencil: ``level.trilinear_stencil(positions, scene)`` when the caller has it
+                already (the trilinear weight reuses it instead of recomputing it).
 
         Returns:
             ``(u, weight_sum)``: ``(num_scenes * num_cells, dim)`` cell velocities in m/s
@@ -91,7 +94,7 @@ class ParticleToGrid(nn.Module):
         size = num_scenes * level.num_cells
         on = active.to(velocities.dtype)
         if self.weight == "trilinear":
-            keys, w = level.trilinear_stencil(positions, scene)
+            keys, w = level.trilinear_stencil(positions, scene) if stencil is None else stencil
             w = w * on[:, None]
             keys, w = keys.reshape(-1), w.reshape(-1)
             v = velocities.repeat_interleave(keys.shape[0] // velocities.shape[0], dim=0)
