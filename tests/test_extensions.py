@@ -7,8 +7,10 @@ import sysconfig
 from pathlib import Path
 
 import pytest
+import torch
 
 from torchsph import _extensions
+from torchsph.neighbors import SortedCellTable
 
 
 def test_backend_env_var_is_validated(monkeypatch):
@@ -22,6 +24,55 @@ def test_torch_backend_never_builds(monkeypatch):
     import torch
 
     assert _extensions.backend_for(torch.device("cpu")) == "torch"
+
+
+def test_cpu_isa_env_var_is_validated(monkeypatch):
+    monkeypatch.setenv(_extensions.ISA_ENV, "avx9")
+    with pytest.raises(ValueError, match="TORCHSPH_CPU_ISA must be one of"):
+        _extensions.cpu_isa()
+    monkeypatch.setenv(_extensions.ISA_ENV, "baseline")
+    assert _extensions.cpu_isa() == "baseline"
+    with pytest.raises(ValueError, match="isa must be one of"):
+        _extensions.cpu_extension("sse9")
+
+
+def _isa_cases():
+    """(name, neighbors_cpu arguments) covering what the AVX2 code paths branch on."""
+    g = torch.Generator().manual_seed(11)
+    e = torch.empty(0)
+    lattice = torch.stack(torch.meshgrid(*[torch.arange(n) * 0.05 for n in (23, 19, 17)], indexing="ij"), -1)
+    lattice = (lattice.reshape(-1, 3) + 0.004 * torch.rand(23 * 19 * 17, 3, generator=g))[torch.randperm(7429)]
+    cloud2 = torch.rand(3000, 2, generator=g)
+    batch = torch.randint(0, 3, (3000,), generator=g)
+    active = torch.rand(3000, generator=g) > 0.2
+    cases = [
+        ("3d lattice, shuffled ids", (lattice, lattice, 0.1, 64, e, e, e, e, [0.0] * 3, [0.0] * 3)),
+        ("3d lattice, capacity 8", (lattice, lattice, 0.1, 8, e, e, e, e, [0.0] * 3, [0.0] * 3)),
+        ("3d float64", (lattice.double(), lattice.double(), 0.1, 64, e, e, e, e, [0.0] * 3, [0.0] * 3)),
+        ("2d batches and masks", (cloud2, cloud2, 0.05, 64, batch, batch, active, active, [0.0] * 2, [0.0] * 2)),
+        ("2d query != source", (cloud2[:700], cloud2[900:], 0.05, 64, e, e, e, e, [0.0] * 2, [0.0] * 2)),
+        ("2d periodic", (cloud2, cloud2, 0.05, 64, e, e, e, e, [0.0, 0.0], [1.0, 1.0])),
+        ("3d periodic y", (lattice, lattice, 0.1, 64, e, e, e, e, [0.0] * 3, [0.0, 0.95, 0.0])),
+    ]
+    return cases, lattice
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512"), reason="this CPU has no AVX2")
+def test_cpu_instruction_sets_give_identical_tables():
+    """The AVX2 build (8-lane scan, rank sort) and the baseline build (SSE2 or scalar scan,
+    insertion sort) write the same tables, counts, candidate maxima and flags."""
+    avx2, baseline = _extensions.cpu_extension("avx2"), _extensions.cpu_extension("baseline")
+    assert avx2 is not None and baseline is not None
+    cases, lattice = _isa_cases()
+    for name, args in cases:
+        a, b = avx2.neighbors_cpu(*args), baseline.neighbors_cpu(*args)
+        assert all(torch.equal(u, v) for u, v in zip(a, b)), name
+    t = SortedCellTable.build(lattice[::3], 0.1)
+    e = torch.empty(0)
+    args = (lattice, t.sorted_keys, t.perm, t.sorted_positions, t.grid, 0.1, 64, e, e, [0.0] * 3)
+    a, b = avx2.neighbors_in_table_cpu(*args), baseline.neighbors_in_table_cpu(*args)
+    assert all(torch.equal(u, v) for u, v in zip(a, b)), "prebuilt table"
 
 
 def test_missing_compiler_falls_back_with_one_warning(tmp_path):

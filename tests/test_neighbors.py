@@ -79,6 +79,30 @@ def test_everything_in_one_cell(device, backend):
     assert torch.all(t.count == 200)
 
 
+def test_more_than_256_neighbours_are_sorted_and_truncated(device, backend):
+    # Above 256 neighbours the compiled kernel sorts a row by comparison instead of by rank.
+    g = torch.Generator().manual_seed(4)
+    x = (torch.rand(300, 3, generator=g) * 1e-2).to(device)
+    t = check(x, x, 0.5, capacity=320, cand=4096, backend=backend)
+    assert torch.all(t.count == 300)
+    t = find_neighbors(x, x, 0.5, 16, 4096, backend=backend)
+    assert bool(t.overflow) and torch.equal(t.index, torch.arange(16).expand(300, 16).to(device))
+
+
+def test_tables_alive_together_never_share_memory(device, backend):
+    # The compiled CPU kernel reuses the memory of freed tables of 1 MB and more (4000 x 64 x 8 B).
+    g = torch.Generator().manual_seed(5)
+    x, y = (torch.rand(4000, 3, generator=g).to(device) for _ in range(2))
+    a = find_neighbors(x, x, 0.08, 64, 1024, backend=backend)
+    a_rows = a.index.clone()
+    b = find_neighbors(y, y, 0.08, 64, 1024, backend=backend)
+    assert a.index.data_ptr() != b.index.data_ptr() and torch.equal(a.index, a_rows)
+    del a
+    c = find_neighbors(x, x, 0.08, 64, 1024, backend=backend)  # may take a's memory back
+    assert torch.equal(c.index, a_rows)
+    assert table_lists(b) == neighbors_brute_force(y, y, 0.08)
+
+
 def test_single_particle_and_empty(device, backend):
     x = torch.tensor([[1.0, 2.0, 3.0]], device=device)
     t = check(x, x, 0.1, backend=backend)

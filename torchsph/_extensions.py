@@ -9,6 +9,9 @@ build fails) a single warning says so and the pure-torch path is used.
 Environment:
     TORCHSPH_NEIGHBOR_BACKEND: ``auto`` (default: compiled where it builds, else torch),
         ``torch`` (never compile) or ``compiled`` (fail loudly when it cannot be built).
+    TORCHSPH_CPU_ISA: instruction set of the CPU kernel: ``auto`` (default: ``avx2`` where
+        torch reports an AVX2 or AVX-512 CPU, else ``baseline``), ``avx2`` or ``baseline``
+        (the compiler's default target: SSE2 on x86-64). Each gets its own cached build.
     TORCHSPH_CACHE_DIR: cache root (default ``~/.cache/torchsph``).
 """
 
@@ -30,6 +33,10 @@ _warned: set[str] = set()
 
 BACKEND_ENV = "TORCHSPH_NEIGHBOR_BACKEND"
 BACKEND_CHOICES = ("auto", "torch", "compiled")
+ISA_ENV = "TORCHSPH_CPU_ISA"
+ISA_CHOICES = ("auto", "avx2", "baseline")
+#: Compiler flags of each CPU instruction set (every AVX2 CPU also has POPCNT).
+ISA_FLAGS = {"avx2": ["-mavx2", "-mpopcnt"], "baseline": []}
 
 
 def requested_backend() -> str:
@@ -37,6 +44,17 @@ def requested_backend() -> str:
     if value not in BACKEND_CHOICES:
         raise ValueError(f"{BACKEND_ENV} must be one of {BACKEND_CHOICES}, got {value!r}")
     return value
+
+
+def cpu_isa() -> str:
+    """Instruction set the CPU kernel is built for: ``"avx2"`` or ``"baseline"``."""
+    value = os.environ.get(ISA_ENV, "auto").strip().lower() or "auto"
+    if value not in ISA_CHOICES:
+        raise ValueError(f"{ISA_ENV} must be one of {ISA_CHOICES}, got {value!r}")
+    if value != "auto":
+        return value
+    x86 = platform.machine().lower() in ("x86_64", "amd64")
+    return "avx2" if x86 and torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512") else "baseline"
 
 
 def _source_hash(paths) -> str:
@@ -93,12 +111,16 @@ def _get(kind: str, loader):
     return module
 
 
-def cpu_extension():
-    """The compiled CPU module, or ``None`` (pure torch)."""
+def cpu_extension(isa: str | None = None):
+    """The compiled CPU module for ``isa`` (default :func:`cpu_isa`), or ``None`` (pure torch)."""
+    isa = cpu_isa() if isa is None else isa
+    if isa not in ISA_FLAGS:
+        raise ValueError(f"isa must be one of {tuple(ISA_FLAGS)}, got {isa!r}")
     # std::thread parallelism (see neighbors_cpu.cpp for why not OpenMP); no fused multiply-add,
     # so that squared distances round exactly as torch's separate multiply and add.
-    flags = ["-O3", "-pthread", "-ffp-contract=off"]
-    return _get("cpu", lambda: _load("cpu", _CPU_SOURCES, extra_cflags=flags, extra_ldflags=["-pthread"]))
+    flags = ["-O3", "-pthread", "-ffp-contract=off"] + ISA_FLAGS[isa]
+    kind = f"cpu_{isa}"
+    return _get(kind, lambda: _load(kind, _CPU_SOURCES, extra_cflags=flags, extra_ldflags=["-pthread"]))
 
 
 def cuda_extension():

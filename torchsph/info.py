@@ -8,7 +8,7 @@ import platform
 import torch
 
 from . import __version__
-from ._extensions import BACKEND_ENV, backend_for
+from ._extensions import BACKEND_ENV, ISA_ENV, backend_for, cpu_isa
 from .neighbors import available_backends
 
 #: What has actually been run on a GPU. Update only after a real run (README, CHANGELOG).
@@ -36,7 +36,9 @@ def environment_info() -> dict:
             "available": available_backends(),
             "cpu": backend_for(torch.device("cpu")),
             "cuda": backend_for(torch.device("cuda")) if torch.cuda.is_available() else "no CUDA device",
+            "cpu_instruction_set": cpu_isa(),
             "forced_by_env": os.environ.get(BACKEND_ENV),
+            "cpu_isa_forced_by_env": os.environ.get(ISA_ENV),
         },
         "cuda_status": "verified on a GPU"
         if CUDA_VERIFIED
