@@ -39,6 +39,7 @@ Compiled backends (another module) implement the same contract and plug in throu
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 
@@ -378,6 +379,15 @@ def _sort_sources(source, grid, periodic_length, source_batch, source_active):
     return sorted_keys, perm, source.detach()[perm]
 
 
+@functools.lru_cache(maxsize=None)
+def _run_offsets(dim: int, device: torch.device) -> torch.Tensor:
+    """The ``(3^(dim-1), dim-1)`` int64 (y, z) offsets of a stencil's x runs, made once per
+    device: building them from a list on every call would be a host-to-device copy, which
+    synchronises a CUDA stream and cannot be captured in a CUDA graph."""
+    rows = list(itertools.product((-1, 0, 1), repeat=dim - 1))
+    return torch.tensor(rows, dtype=torch.int64, device=device).reshape(-1, dim - 1)
+
+
 def _query_sorted(
     query: torch.Tensor,
     sorted_keys: torch.Tensor,
@@ -405,9 +415,7 @@ def _query_sorted(
     strides, n_cells = _strides(grid)
     dims = grid[2].to(torch.int64)
     x_periodic = periodic_length is not None and periodic_length[0] > 0
-    offsets = torch.tensor(
-        list(itertools.product((-1, 0, 1), repeat=dim - 1)), dtype=torch.int64, device=device
-    ).reshape(-1, dim - 1)  # (R, dim-1): offsets in y (and z); x is covered by the run
+    offsets = _run_offsets(dim, device)  # (R, dim-1): offsets in y (and z); x is covered by the run
     n_runs = offsets.shape[0]
     per_run = max(1, -(-candidate_capacity // n_runs))
     r2 = radius * radius
