@@ -39,9 +39,11 @@ def test_gradcheck_full_step_positions_velocities_viscosity():
 
 
 class SyncDetector(TorchDispatchMode):
-    """Records ATen ops that copy a tensor value to the host (what .item()/bool() do)."""
+    """Records ATen ops that copy a tensor value to the host (what .item()/bool() do), and
+    tensors made from Python data (``torch.tensor(...)``: ``lift_fresh``), which on a GPU
+    are host-to-device copies that synchronise the stream and cannot be graph-captured."""
 
-    SYNC_OPS = {"_local_scalar_dense", "is_nonzero", "equal", "nonzero", "item"}
+    SYNC_OPS = {"_local_scalar_dense", "is_nonzero", "equal", "nonzero", "item", "lift_fresh", "lift_fresh_copy"}
 
     def __init__(self):
         super().__init__()

@@ -165,5 +165,6 @@ class PCISPHPressure(nn.Module):
             pressure=pressure,
             density_error_mean=err_mean,
             density_error_max=err_max,
-            iterations=torch.tensor(it, device=x.device),
+            # a fill, not torch.tensor(it): that would copy from the host, syncing a CUDA stream
+            iterations=torch.full((), it, dtype=torch.int64, device=x.device),
         )
