@@ -194,6 +194,75 @@ def test_curl_taylor_green_second_order():
     assert all(1.8 < o < 2.2 for o in orders), errors
 
 
+def _tgv2d_on_grid(g):
+    """2D Taylor-Green velocity (U = 1, k = 2 pi / L) and its vorticity 2 k cos kx cos ky at
+    the cell centres of ``g`` (the box ``[0, L)^2`` with L = 1)."""
+    x = _centres(g)
+    k = 2 * math.pi
+    a, b = k * x[..., 0], k * x[..., 1]
+    u = torch.stack([-torch.cos(a) * torch.sin(b), torch.sin(a) * torch.cos(b)], -1)
+    return u, (2 * k * torch.cos(a) * torch.cos(b))[..., None]
+
+
+def test_periodic_grids_tile_the_box_and_wrap():
+    grids = multilevel_grids((0.0, 0.0), (1.0, 1.0), 0.03, 3, 2, periodic=(True, True))
+    assert [g.shape for g in grids] == [(33, 33), (17, 17), (8, 8)]  # 1/0.03, 1/0.06, 1/0.12 rounded
+    assert all(abs(g.cell_size * g.shape[0] - 1.0) < 1e-12 for g in grids)
+    g = grids[0]
+    keys, w = g.trilinear_stencil(torch.tensor([[0.001, 0.5]], dtype=torch.float64))
+    cells = {int(key) // g.shape[1] for key in keys[0]}  # x index of the four corners
+    assert cells == {0, 32} and abs(float(w.sum()) - 1.0) < 1e-12  # the stencil wraps the seam
+    assert g.cell_of(torch.tensor([[1.0 + 1e-9, -1e-9]], dtype=torch.float64)).tolist() == [[0, 32]]
+    with pytest.raises(ValueError, match="cannot tile the periodic lengths"):
+        multilevel_grids((0.0, 0.0), (1.0, 0.7), 0.03, 1, 2, periodic=(True, True))
+    with pytest.raises(ValueError, match="periodic must have 2 flags"):
+        multilevel_grids((0.0, 0.0), (1.0, 1.0), 0.03, 1, 2, periodic=(True,))
+
+
+def test_periodic_curl_is_central_across_the_seam():
+    """Taylor-Green vorticity on a 16 x 16 periodic grid: second-order everywhere, the seam
+    cells included (the open grid's one-sided seam cells are ~3x worse)."""
+    g = multilevel_grids((0.0, 0.0), (1.0, 1.0), 1 / 16, 1, 2, periodic=(True, True))[0]
+    u, exact = _tgv2d_on_grid(g)
+    full = torch.ones(u.shape[:-1], dtype=torch.bool)[None]
+    scale = float(exact.abs().max())
+    err_periodic = float((grid_curl(u[None], full, g.cell_size, g.periodic)[0] - exact).abs().max()) / scale
+    err_open = float((grid_curl(u[None], full, g.cell_size)[0] - exact).abs().max()) / scale
+    ks = 2 * math.pi / 16
+    assert err_periodic < 1.1 * (1 - math.sin(ks) / ks)  # the central difference's own error
+    assert err_open > 2.5 * err_periodic
+
+
+def test_periodic_taylor_green_particles_give_grid_vorticity_at_the_seam():
+    """P2G of a Taylor-Green lattice onto a periodic level, then the curl: within 3 % of the
+    analytic vorticity in every cell, seams included (open grids: clamped stencils, 8.6 %)."""
+    from torchsph.scenes import taylor_green
+
+    sc = taylor_green(particles=64, dtype=torch.float64)
+    st = sc.state
+    p2g = ParticleToGrid()
+    errs = {}
+    for periodic in ((True, True), None):
+        g = multilevel_grids((0.0, 0.0), (1.0, 1.0), 1 / 32, 1, 2, periodic=periodic)[0]
+        u, wsum = p2g(g, st.positions, st.velocities, st.active)
+        curl = grid_curl(u.reshape((1,) + g.shape + (2,)), (wsum > 0).reshape((1,) + g.shape), g.cell_size, g.periodic)
+        _, exact = _tgv2d_on_grid(g)
+        errs[periodic] = float((curl[0] - exact).abs().max() / exact.abs().max())
+    assert errs[(True, True)] < 0.03 and errs[None] > 2 * errs[(True, True)], errs
+
+
+def test_vorticity_runs_in_a_periodic_simulation():
+    from torchsph.scenes import taylor_green
+
+    sc = taylor_green(particles=24, vorticity=VorticityConfig(levels=2))
+    sim = sc.simulator()
+    assert all(g.periodic == (True, True) for g in sim.vorticity.grids)
+    state = sim.run(sc.state, 4)
+    assert torch.isfinite(state.velocities).all() and torch.isfinite(particle_vorticity(state)).all()
+    with pytest.raises(ValueError, match="VorticityConfig.box must be None in a periodic simulation"):
+        taylor_green(particles=24, vorticity=VorticityConfig(box=((0.0, 0.0), (1.0, 1.0)))).simulator()
+
+
 # ---------------------------------------------------------------- PCA
 def test_isotropic_cloud_has_equal_eigenvalues():
     g = GridLevel(origin=(0.0, 0.0, 0.0), cell_size=1.0, shape=(1, 1, 1), interval=1)

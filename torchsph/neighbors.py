@@ -379,7 +379,7 @@ def _sort_sources(source, grid, periodic_length, source_batch, source_active):
     return sorted_keys, perm, source.detach()[perm]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _run_offsets(dim: int, device: torch.device) -> torch.Tensor:
     """The ``(3^(dim-1), dim-1)`` int64 (y, z) offsets of a stencil's x runs, made once per
     device: building them from a list on every call would be a host-to-device copy, which

@@ -195,7 +195,7 @@ class Simulator(nn.Module):
         self.integrator = SymplecticEuler(config.dt)
         self.vorticity = None
         if config.vorticity is not None:
-            self.vorticity = MultiLevelVorticity(config.vorticity, h, config.dt, domain)
+            self.vorticity = MultiLevelVorticity(config.vorticity, h, config.dt, domain, config.periodic)
         self.has_boundary = boundary is not None and boundary.num_particles > 0
         if self.has_boundary:
             if boundary.positions.shape[1] != dim:

@@ -5,7 +5,9 @@ axis at a cell is the central difference ``(u[i+1] - u[i-1]) / (2 s)`` when both
 neighbours hold a velocity (second order), the one-sided difference toward the neighbour
 that does when only one does (first order: at the fluid's free surface and the grid's
 edge), and zero when neither does. Cells that hold no velocity get zero curl. Linear
-fields, such as a rigid rotation, are differentiated exactly by all three cases.
+fields, such as a rigid rotation, are differentiated exactly by all three cases. On a
+periodic axis the neighbours of the last cell are the first one and vice versa, so a
+fluid that fills a periodic box is differenced centrally everywhere.
 """
 
 from __future__ import annotations
@@ -13,8 +15,11 @@ from __future__ import annotations
 import torch
 
 
-def _shift(t: torch.Tensor, axis: int, step: int) -> torch.Tensor:
-    """``t`` moved by ``step`` (+1: value of cell ``i+1`` at ``i``) along ``axis``, zero-filled."""
+def _shift(t: torch.Tensor, axis: int, step: int, wrap: bool = False) -> torch.Tensor:
+    """``t`` moved by ``step`` (+1: value of cell ``i+1`` at ``i``) along ``axis``: zero-filled,
+    or rolled round when ``wrap`` (a periodic axis)."""
+    if wrap:
+        return torch.roll(t, -step, axis)
     n = t.shape[axis]
     pad_shape = list(t.shape)
     pad_shape[axis] = 1
@@ -24,7 +29,9 @@ def _shift(t: torch.Tensor, axis: int, step: int) -> torch.Tensor:
     return torch.cat([pad, t.narrow(axis, 0, n - 1)], axis)
 
 
-def grid_derivative(u: torch.Tensor, defined: torch.Tensor, axis: int, cell_size: float) -> torch.Tensor:
+def grid_derivative(
+    u: torch.Tensor, defined: torch.Tensor, axis: int, cell_size: float, periodic: bool = False
+) -> torch.Tensor:
     """Derivative of cell values along a grid axis.
 
     Args:
@@ -32,14 +39,15 @@ def grid_derivative(u: torch.Tensor, defined: torch.Tensor, axis: int, cell_size
         defined: ``(S, n_0, ..., n_{d-1})`` bool, cells that hold a value.
         axis: grid axis ``0 .. d-1``.
         cell_size: cell edge in m.
+        periodic: the axis wraps (the first and last cells are neighbours).
 
     Returns:
         ``(S, n_0, ..., n_{d-1}, C)`` derivative in units of ``u`` per m.
     """
     ax = axis + 1
-    up, dn = _shift(u, ax, +1), _shift(u, ax, -1)
-    has_up = _shift(defined, ax, +1) & defined
-    has_dn = _shift(defined, ax, -1) & defined
+    up, dn = _shift(u, ax, +1, periodic), _shift(u, ax, -1, periodic)
+    has_up = _shift(defined, ax, +1, periodic) & defined
+    has_dn = _shift(defined, ax, -1, periodic) & defined
     central = (up - dn) / (2.0 * cell_size)
     forward = (up - u) / cell_size
     backward = (u - dn) / cell_size
@@ -49,13 +57,14 @@ def grid_derivative(u: torch.Tensor, defined: torch.Tensor, axis: int, cell_size
     return torch.where(only_dn[..., None], backward, out)
 
 
-def grid_curl(u: torch.Tensor, defined: torch.Tensor, cell_size: float) -> torch.Tensor:
+def grid_curl(u: torch.Tensor, defined: torch.Tensor, cell_size: float, periodic=None) -> torch.Tensor:
     """Curl of a cell-centred velocity field.
 
     Args:
         u: ``(S, n_0, ..., n_{d-1}, d)`` velocities in m/s, ``d`` = 2 or 3.
         defined: ``(S, n_0, ..., n_{d-1})`` bool.
         cell_size: cell edge in m.
+        periodic: optional ``d`` flags, axes that wrap (default: none).
 
     Returns:
         Vorticity in 1/s: ``(S, ..., 3)`` in 3D, ``(S, ..., 1)`` (the out-of-plane
@@ -64,7 +73,8 @@ def grid_curl(u: torch.Tensor, defined: torch.Tensor, cell_size: float) -> torch
     dim = u.shape[-1]
     if dim not in (2, 3) or u.dim() != dim + 2:
         raise ValueError(f"u must have shape (S, *grid, dim) with dim 2 or 3, got {tuple(u.shape)}")
-    d = [grid_derivative(u, defined, a, cell_size) for a in range(dim)]  # d[a][..., c] = du_c / dx_a
+    wraps = tuple(periodic) if periodic else (False,) * dim
+    d = [grid_derivative(u, defined, a, cell_size, wraps[a]) for a in range(dim)]  # d[a][..., c] = du_c / dx_a
     if dim == 2:
         w = d[0][..., 1:2] - d[1][..., 0:1]
     else:

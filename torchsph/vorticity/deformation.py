@@ -82,7 +82,7 @@ def cell_covariance(
     cell = level.cell_of(x)
     keys = level.flat(cell, scene)
     on = active.to(x.dtype)
-    d = (x - level.centers(cell, x.dtype)) * on[:, None]
+    d = level.offset_from_center(x, cell) * on[:, None]
     size = num_scenes * level.num_cells
     cov = scatter_sum(d[:, :, None] * d[:, None, :], keys, size)
     return cov, scatter_sum(on, keys, size)

@@ -8,6 +8,11 @@ face-to-centre averaging (:mod:`torchsph.vorticity.curl` documents the stencil).
 Cells of a batch of ``S`` scenes are stored scene after scene: the flat key of cell
 ``(i, j[, k])`` of scene ``s`` is ``s * num_cells + ((i * ny) + j) * nz + k``, so
 particles of different scenes never share a cell.
+
+Periodic axes (a periodic simulation box) are tiled exactly: the level's cell size is
+adjusted so that a whole number of cells spans the period, cell indices wrap instead of
+being clamped, and a trilinear stencil that crosses the seam lands in the cells on the
+other side (the curl then differences across it, :mod:`torchsph.vorticity.curl`).
 """
 
 from __future__ import annotations
@@ -29,12 +34,19 @@ class GridLevel:
         cell_size: edge length of a cell in m.
         shape: cells per axis.
         interval: refresh interval in simulation steps.
+        periodic: per axis, whether the grid tiles a periodic box (cells wrap); ``()``
+            means no periodic axis.
     """
 
     origin: tuple[float, ...]
     cell_size: float
     shape: tuple[int, ...]
     interval: int
+    periodic: tuple[bool, ...] = ()
+
+    def periodic_axes(self) -> tuple[bool, ...]:
+        """``dim`` flags, ``True`` where the axis wraps."""
+        return tuple(self.periodic) if self.periodic else (False,) * self.dim
 
     @property
     def dim(self) -> int:
@@ -54,10 +66,19 @@ class GridLevel:
         return _grid_constants(self, torch.device(device), dtype)
 
     def cell_of(self, x: torch.Tensor) -> torch.Tensor:
-        """``(N, dim)`` integer cell coordinates containing ``x`` ``(N, dim)``, clamped to the grid."""
-        k = self.constants(x.device, x.dtype)
-        c = torch.floor((x.detach() - k.origin) / self.cell_size).to(torch.int64)
-        return torch.minimum(torch.maximum(c, torch.zeros_like(c)), k.last_cell)
+        """``(N, dim)`` integer cell coordinates containing ``x`` ``(N, dim)``: clamped to the
+        grid on open axes, wrapped on periodic ones."""
+        c = torch.floor((x.detach() - self.constants(x.device, x.dtype).origin) / self.cell_size).to(torch.int64)
+        return self._inside(c)
+
+    def _inside(self, cell: torch.Tensor) -> torch.Tensor:
+        """Integer cell coordinates ``(..., dim)`` moved onto the grid: clamped on open axes,
+        wrapped (modulo the cell count) on periodic ones."""
+        k = self.constants(cell.device)
+        clamped = torch.minimum(torch.maximum(cell, torch.zeros_like(cell)), k.last_cell)
+        if not any(self.periodic_axes()):
+            return clamped
+        return torch.where(k.wraps, torch.remainder(cell, k.last_cell + 1), clamped)
 
     def flat(self, cell: torch.Tensor, scene: torch.Tensor | None = None) -> torch.Tensor:
         """Flat keys ``(...,)`` of integer cell coordinates ``(..., dim)``, offset by ``scene``."""
@@ -70,13 +91,23 @@ class GridLevel:
         """Cell-centre positions ``(..., dim)`` in m of integer cell coordinates ``(..., dim)``."""
         return self.constants(cell.device, dtype).origin + (cell.to(dtype) + 0.5) * self.cell_size
 
+    def offset_from_center(self, x: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+        """``x - centre(cell)`` ``(N, dim)`` in m, as the minimum image on periodic axes (a
+        particle just across the seam from its wrapped cell is not a period away from it)."""
+        d = x - self.centers(cell, x.dtype)
+        if not any(self.periodic_axes()):
+            return d
+        period = self.constants(x.device, x.dtype).period
+        return torch.where(self.constants(x.device).wraps, d - period * torch.round(d / period), d)
+
     def trilinear_stencil(self, x: torch.Tensor, scene: torch.Tensor | None = None):
         """Multilinear (bi-/trilinear) weights of ``x`` ``(N, dim)`` on the cell centres.
 
         Returns ``(keys, weights)``, both ``(N, 2**dim)``: the flat keys of the
         ``2**dim`` surrounding cell centres and weights that sum to 1 per particle and
         are differentiable in ``x``. Corners beyond the grid are clamped onto its edge
-        cells (constant extension), so every weight lands in a real cell.
+        cells on open axes (constant extension) and wrap on periodic ones, so every
+        weight lands in a real cell.
         """
         k = self.constants(x.device, x.dtype)
         g = (x - k.origin) / self.cell_size - 0.5
@@ -85,7 +116,7 @@ class GridLevel:
         base = base.to(torch.int64)
         keys, weights = [], []
         for off in k.corners:
-            cell = torch.minimum(torch.maximum(base + off, torch.zeros_like(base)), k.last_cell)
+            cell = self._inside(base + off)
             w = torch.where(off.bool(), frac, 1.0 - frac).prod(-1)
             keys.append(self.flat(cell, scene))
             weights.append(w)
@@ -98,6 +129,8 @@ class _GridConstants:
     last_cell: torch.Tensor  # (dim,) int64, shape - 1
     strides: torch.Tensor  # (dim,) int64
     corners: tuple[torch.Tensor, ...]  # 2**dim (dim,) int64 offsets in {0, 1}
+    wraps: torch.Tensor  # (dim,) bool, periodic axes
+    period: torch.Tensor  # (dim,) float, shape * cell size (m)
 
 
 @functools.lru_cache(maxsize=256)
@@ -110,25 +143,48 @@ def _grid_constants(level: GridLevel, device: torch.device, dtype: torch.dtype) 
         last_cell=ints(level.shape) - 1,
         strides=ints(level.strides()),
         corners=tuple(ints(c) for c in itertools.product((0, 1), repeat=level.dim)),
+        wraps=torch.tensor(level.periodic_axes(), dtype=torch.bool, device=device),
+        period=torch.tensor([n * level.cell_size for n in level.shape], dtype=dtype, device=device),
     )
 
 
-def multilevel_grids(lo, hi, support_radius: float, levels: int, ratio: int) -> tuple[GridLevel, ...]:
+def multilevel_grids(
+    lo, hi, support_radius: float, levels: int, ratio: int, periodic=None
+) -> tuple[GridLevel, ...]:
     """Grids spanning the box ``lo..hi``, finest first.
 
     Level ``k`` has cell size ``support_radius * ratio**k``, ``ceil(extent / cell)``
     cells per axis (at least 1) and refresh interval ``ratio**k`` steps. With the
     paper's dam break box and ``h`` this gives its 42^3 / 21^3 / 11^3 layout.
+
+    ``periodic``: optional ``dim`` flags of a periodic box ``lo..hi``. The cells stay cubic
+    and tile each periodic axis exactly: the cell size becomes ``L / round(L / cell)``
+    (at least one cell). All periodic axes must then share that size, which holds when
+    their lengths are equal or whole multiples of one cell; otherwise ``ValueError``.
     """
     lo = tuple(float(v) for v in lo)
     hi = tuple(float(v) for v in hi)
     if len(lo) != len(hi) or len(lo) not in (2, 3) or not all(b > a for a, b in zip(lo, hi)):
         raise ValueError(f"vorticity grid box must be (lo, hi) with 2 or 3 values each and hi > lo, got {lo}, {hi}")
+    flags = tuple(bool(p) for p in periodic) if periodic is not None else (False,) * len(lo)
+    if len(flags) != len(lo):
+        raise ValueError(f"periodic must have {len(lo)} flags, got {periodic!r}")
     out = []
     for k in range(levels):
         size = float(support_radius) * ratio**k
+        lengths = [b - a for a, b, p in zip(lo, hi, flags) if p]
+        if lengths:
+            sizes = [length / max(1, round(length / size)) for length in lengths]
+            if max(sizes) - min(sizes) > 1e-9 * max(sizes):
+                raise ValueError(
+                    f"vorticity level {k}: cubic cells of about {size:g} m cannot tile the periodic lengths "
+                    f"{lengths} exactly (they would need cells of {sizes} m); make the periodic lengths equal, "
+                    "or whole multiples of the cell size"
+                )
+            size = sizes[0]
         # A tiny tolerance keeps an extent that is an exact multiple of the cell size from
         # gaining an extra cell through rounding.
         shape = tuple(max(1, math.ceil((b - a) / size - 1e-9)) for a, b in zip(lo, hi))
-        out.append(GridLevel(origin=lo, cell_size=size, shape=shape, interval=ratio**k))
+        periodic_flags = flags if any(flags) else ()
+        out.append(GridLevel(origin=lo, cell_size=size, shape=shape, interval=ratio**k, periodic=periodic_flags))
     return tuple(out)

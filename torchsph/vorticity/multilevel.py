@@ -109,21 +109,29 @@ class MultiLevelVorticity(nn.Module):
         support_radius: SPH ``h`` in m (the finest cell size).
         dt: simulation step in s.
         domain: ``(lo, hi)`` box the grids span when ``config.box`` is ``None``.
+        periodic: optional ``dim`` flags of a periodic simulation box (``SPHConfig.periodic``):
+            the grids then span ``domain`` and wrap on those axes
+            (:func:`~torchsph.vorticity.grid.multilevel_grids`).
 
     Parameters and buffers: ``eps`` (``(levels,)`` ``nn.Parameter``, float64,
     ``requires_grad=False`` by default, so it can be learned or differentiated) and
     ``k_deform`` (0-dim buffer; dimensionless or m^2/s, see :class:`VorticityConfig`).
     """
 
-    def __init__(self, config: VorticityConfig, support_radius: float, dt: float, domain=None):
+    def __init__(self, config: VorticityConfig, support_radius: float, dt: float, domain=None, periodic=None):
         super().__init__()
+        wraps = periodic is not None and any(periodic)
+        if wraps and config.box is not None:
+            raise ValueError(
+                "VorticityConfig.box must be None in a periodic simulation: the grids span the periodic domain"
+            )
         box = config.box if config.box is not None else domain
         if box is None:
             raise ValueError("multi-level vorticity needs a box for its grids: give VorticityConfig.box or a domain")
         self.config = config
         self.dt = float(dt)
         self.grids: tuple[GridLevel, ...] = multilevel_grids(
-            box[0], box[1], support_radius, config.levels, config.ratio
+            box[0], box[1], support_radius, config.levels, config.ratio, periodic if wraps else None
         )
         self.eps = nn.Parameter(torch.tensor(config.eps, dtype=torch.float64), requires_grad=False)
         self.register_buffer("k_deform", torch.tensor(float(config.k_deform), dtype=torch.float64))
@@ -201,7 +209,7 @@ class MultiLevelVorticity(nn.Module):
         u, wsum = self.p2g(g, st.positions, st.velocities, st.active, st.batch, num_scenes, stencil)
         defined = wsum > 0
         _mark(timer, "vorticity_p2g")
-        curl = grid_curl(u.reshape(shape + (self.dim,)), defined.reshape(shape), g.cell_size)
+        curl = grid_curl(u.reshape(shape + (self.dim,)), defined.reshape(shape), g.cell_size, g.periodic)
         curl = curl.reshape(-1, self.components())
         _mark(timer, "vorticity_curl")
         cov, count = cell_covariance(g, st.positions, st.active, st.batch, num_scenes)

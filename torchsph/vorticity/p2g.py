@@ -105,7 +105,7 @@ class ParticleToGrid(nn.Module):
             if self.weight == "box":
                 w = on
             else:
-                w = (positions - level.centers(cell, positions.dtype)).norm(dim=1) * on
+                w = level.offset_from_center(positions, cell).norm(dim=1) * on
         wsum = scatter_sum(w, keys, size, self.scatter)
         num = scatter_sum(w[:, None] * v, keys, size, self.scatter)
         u = num / torch.where(wsum > 0, wsum, torch.ones_like(wsum))[:, None]
