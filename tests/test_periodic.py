@@ -36,8 +36,7 @@ def test_taylor_green_energy_decay_and_particles_stay_in_the_box():
 
     Analytic: E(t) = E(0) exp(-4 nu k^2 t), k = 2 pi (m^-1). Measured over the first 10
     steps (t = 0.02 s, E/E0 = 0.964 vs 0.969 analytic): |E / E_analytic - 1| = 0.5 %;
-    tolerance 2 %. (Later this PCISPH solver loses energy much faster than the analytic
-    decay, see the scene's docstring.)
+    tolerance 2 %. (The 0.1 s run is checked in the next test.)
     """
     scene = make_scene("taylor_green", particles=40)
     sim = scene.simulator()
@@ -56,6 +55,48 @@ def test_taylor_green_energy_decay_and_particles_stay_in_the_box():
     x = state.positions
     assert bool(((x >= 0) & (x < 1)).all())
     assert seam > 0  # the test exercises the seam
+
+
+def test_taylor_green_follows_the_analytic_decay_for_0p1_s():
+    """40 x 40 TGV over 50 steps (t = 0.1 s) with the scene's ``density_reference="mean"``.
+
+    Measured: E / E_analytic = 1.016 (analytic E/E0 = 0.854), Taylor–Green mode amplitude
+    0.921 vs 0.924 analytic. Tolerances 4 % on E and 1.5 % on the amplitude. With the
+    free-surface ``density_reference="rest"`` the run kept 13 % of E(0) (ratio 0.16): the
+    mean-density offset of the strained particle lattice became a uniform pressure that
+    braked the flow (see ``torchsph.scenes.taylor_green``).
+    """
+    scene = make_scene("taylor_green", particles=40)
+    assert scene.config.density_reference == "mean"
+    sim = scene.simulator()
+    state, e0 = scene.state, kinetic_energy(scene.state)
+    for _ in range(50):
+        state, diag = sim(state)
+    assert not bool(diag.nonfinite) and not bool(diag.neighbor_overflow)
+    t, nu, k = 50 * scene.config.dt, scene.config.viscosity, 2 * math.pi
+    ratio = kinetic_energy(state) / (e0 * math.exp(-4 * nu * k * k * t))
+    assert abs(ratio - 1) < 0.04, ratio
+    x, v = state.positions.double(), state.velocities.double()
+    mode = torch.stack(
+        [-torch.cos(k * x[:, 0]) * torch.sin(k * x[:, 1]), torch.sin(k * x[:, 0]) * torch.cos(k * x[:, 1])], 1
+    )
+    amplitude = float((v * mode).sum() / (mode * mode).sum())
+    assert abs(amplitude / math.exp(-2 * nu * k * k * t) - 1) < 0.015, amplitude
+    p = diag.pressure  # signed, zero mean
+    assert float(p.min()) < 0 < float(p.max()) and abs(float(p.mean())) < 1e-3 * float(p.abs().max())
+
+
+def test_density_reference_is_validated_and_scene_mean_is_per_scene():
+    from torchsph.pcisph import scene_mean
+
+    assert SPHConfig(dim=2, spacing=0.05).density_reference == "rest"
+    with pytest.raises(ValueError, match="density_reference"):
+        SPHConfig(dim=2, spacing=0.05, density_reference="average")
+    values = torch.tensor([1.0, 3.0, 10.0, 20.0, 100.0])
+    active = torch.tensor([True, True, True, True, False])
+    batch = torch.tensor([0, 0, 1, 1, 1])
+    assert torch.equal(scene_mean(values, active, batch), torch.tensor([2.0, 2.0, 15.0, 15.0, 15.0]))
+    assert float(scene_mean(values, active, None)) == 8.5
 
 
 def test_periodic_simulator_uses_minimum_images():

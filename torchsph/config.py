@@ -13,6 +13,9 @@ from .prototype import lattice_neighbor_count
 #: the common "4 particle radii"); 2.5 in 2D, since 2.0 would leave only 9.
 DEFAULT_SUPPORT_RATIO = {2: 2.5, 3: 2.0}
 
+#: Values of :attr:`SPHConfig.density_reference`.
+DENSITY_REFERENCES = ("rest", "mean")
+
 #: Fewer lattice neighbours than this (self included) is rejected: SPH sums get too noisy.
 MIN_LATTICE_NEIGHBORS = 10
 
@@ -49,6 +52,17 @@ class SPHConfig:
         pressure_gradient_correction: scale the pressure acceleration by the inverse of
             the prototype lattice's gradient moment (:mod:`torchsph.pcisph`), so that
             pressures come out physical; ``False`` gives the uncorrected SPH gradient.
+        density_reference: what the PCISPH density error is measured against.
+            ``"rest"`` (default): ``rho* - rho0``, pressures clamped at >= 0 (free
+            surfaces). ``"mean"``: ``rho* - mean(rho*)`` over the active particles of each
+            scene, pressures signed with zero mean; for closed, fully periodic boxes, where
+            the fluid's volume is fixed and only density *fluctuations* can be corrected.
+            There the SPH density sum of a particle arrangement that a divergence-free
+            flow has strained rises above ``rho0`` without any compression (a lattice
+            strained to ``0.8 dx x 1.25 dx``: +1.5 %), and the ``"rest"`` mode turns that
+            into a uniform pressure (17 kPa after 0.1 s in the 40 x 40 Taylor–Green vortex)
+            whose discrete gradient brakes the flow; see
+            :func:`torchsph.scenes.taylor_green`. Not for free-surface or gravity scenes.
         vorticity: a :class:`torchsph.vorticity.VorticityConfig` to add the multi-level
             vorticity confinement, or ``None`` (plain PCISPH).
         periodic: ``None`` (no periodic axis) or ``dim`` booleans: the axes on which the
@@ -72,6 +86,7 @@ class SPHConfig:
     neighbor_backend: str = "auto"
     density_kernel: str = "spiky"
     pressure_gradient_correction: bool = True
+    density_reference: str = "rest"
     vorticity: object | None = None
     periodic: tuple[bool, ...] | None = None
 
@@ -109,6 +124,8 @@ class SPHConfig:
                 f"max_pressure_iterations must be >= pressure_iterations ({self.pressure_iterations}), "
                 f"got {self.max_pressure_iterations!r}"
             )
+        if self.density_reference not in DENSITY_REFERENCES:
+            raise ValueError(f"density_reference must be one of {DENSITY_REFERENCES}, got {self.density_reference!r}")
         if self.vorticity is not None:
             from .vorticity.config import VorticityConfig  # local: the vorticity package imports the solver
 

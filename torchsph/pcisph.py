@@ -22,8 +22,18 @@ gradient is that much too weak and the solver settles at pressures ``1/c`` too h
 same) makes pressures physical; ``pressure_gradient_correction=False`` in
 :class:`~torchsph.config.SPHConfig` turns it off.
 
-The density error reported is the compression ``max(rho* - rho0, 0) / rho0`` of the last
-prediction, as mean and maximum over active particles.
+Closed periodic boxes (``density_reference="mean"`` in :class:`~torchsph.config.SPHConfig`):
+the error is ``rho* - mean(rho*)`` (mean over each scene's active particles) instead of
+``rho* - rho0``, and ``p`` is not clamped, so it is signed with zero mean per scene. In a
+fully periodic box the volume is fixed and a divergence-free flow can only *strain* the
+particle arrangement, which raises the SPH density sum above ``rho0`` without any
+compression; measured against ``rho0`` that offset becomes a uniform pressure whose
+discrete gradient (``sum_j gradW_ij != 0`` on a strained arrangement) brakes the flow
+(the Taylor–Green vortex lost 87 % of its energy in 0.1 s instead of 15 %).
+
+The density error reported is the compression ``max(rho* - ref, 0) / rho0`` of the last
+prediction (``ref`` = ``rho0``, or the scene mean in the ``"mean"`` mode), as mean and
+maximum over active particles.
 """
 
 from __future__ import annotations
@@ -62,13 +72,28 @@ def pcisph_delta(
     return float(1.0 / (alpha * beta * denom))
 
 
+def scene_mean(values: torch.Tensor, active: torch.Tensor, batch: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``values`` ``(N,)`` over the active particles of each particle's scene, ``(N,)``
+    (or 0-dim without ``batch``). Free of host synchronisation; scene ids are assumed to be
+    ``< N`` (larger ids share the last slot)."""
+    w = active.to(values.dtype)
+    if batch is None:
+        return (values * w).sum() / w.sum().clamp(min=1.0)
+    n = values.shape[0]
+    ids = batch.clamp(0, max(n - 1, 0))
+    total = values.new_zeros(n).index_add(0, ids, values * w)
+    count = values.new_zeros(n).index_add(0, ids, w)
+    return (total / count.clamp(min=1.0))[ids]
+
+
 @dataclasses.dataclass(frozen=True)
 class PressureResult:
     """Output of :class:`PCISPHPressure`; all tensors.
 
     Attributes:
         acceleration: ``(N, dim)`` pressure acceleration (m/s^2).
-        pressure: ``(N,)`` pressure (Pa, or Pa·m in 2D), >= 0.
+        pressure: ``(N,)`` pressure (Pa, or Pa·m in 2D), >= 0 (signed, zero mean per
+            scene, with ``mean_reference``).
         density_error_mean, density_error_max: 0-dim, fractions of ``rho0``.
         iterations: 0-dim int64, iterations run.
     """
@@ -91,6 +116,9 @@ class PCISPHPressure(nn.Module):
         tolerance: ``None`` for fixed mode, else the mean density error to reach.
         max_iterations: cap in tolerance mode.
         check_every: iterations between the (host-synchronising) convergence checks.
+        mean_reference: measure the density error against each scene's mean predicted
+            density instead of ``rho0`` and do not clamp pressures (closed periodic
+            boxes; ``SPHConfig.density_reference="mean"``, see the module docstring).
     """
 
     def __init__(
@@ -102,6 +130,7 @@ class PCISPHPressure(nn.Module):
         tolerance: float | None = None,
         max_iterations: int = 50,
         check_every: int = 1,
+        mean_reference: bool = False,
     ):
         super().__init__()
         self.density = density
@@ -111,6 +140,7 @@ class PCISPHPressure(nn.Module):
         self.tolerance = tolerance
         self.max_iterations = int(max_iterations)
         self.check_every = int(check_every)
+        self.mean_reference = bool(mean_reference)
 
     def _pressure_acceleration(self, ctx: StepContext, pressure, inv_rho_sq, mass_j, boundary_mass_j) -> torch.Tensor:
         """``a_p`` for ``pressure``; the other arguments are per-step constants hoisted out of the loop."""
@@ -147,7 +177,11 @@ class PCISPHPressure(nn.Module):
                 x_star, st.masses, ctx.fluid_table, ctx.boundary_positions, ctx.boundary_mass, ctx.boundary_table
             )
             err = rho_star - rho0
-            pressure = torch.where(active, (pressure + self.delta * err).clamp(min=0.0), torch.zeros_like(pressure))
+            if self.mean_reference:  # a Python flag: no host read
+                err = err - scene_mean(err, active, st.batch)
+                pressure = torch.where(active, pressure + self.delta * err, torch.zeros_like(pressure))
+            else:
+                pressure = torch.where(active, (pressure + self.delta * err).clamp(min=0.0), torch.zeros_like(pressure))
             acc_p = self._pressure_acceleration(ctx, pressure, inv_rho_sq, mass_j, boundary_mass_j)
             compression = torch.where(active, err.clamp(min=0.0) / rho0, torch.zeros_like(err))
             err_mean = compression.sum() / n_active

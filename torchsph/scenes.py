@@ -283,11 +283,31 @@ def taylor_green(
     ``Re = U length / nu``). The Navier–Stokes solution decays as ``exp(-2 nu k^2 t)``, so
     the kinetic energy decays as ``E(t) = E(0) exp(-4 nu k^2 t)``.
 
-    Measured (40 x 40, dt 0.002 s, default PCISPH): ``E`` follows the analytic decay within
-    0.5 % for the first 10 steps, then falls far faster (to 13 % of ``E(0)`` at t = 0.1 s
-    against 85 % analytic) while the density error at the four vortex centres grows; the
-    breakdown comes after a similar number of steps at dt 0.0005 s and with unclamped
-    pressures, and is symmetric in the four vortices (not a seam effect). Not yet explained.
+    The scene sets ``density_reference="mean"`` (:class:`SPHConfig`): in the closed periodic
+    box the PCISPH density error is measured against the mean density, so the pressure is
+    signed with zero mean, as the analytic ``p = -rho U^2/4 (cos 2kx + cos 2ky)`` is.
+
+    Measured (40 x 40, dt 0.002 s, 3 iterations): with ``density_reference="mean"``,
+    ``E / E_analytic`` = 1.002 at t = 0.02 s, 1.016 at t = 0.1 s (the Taylor–Green mode's
+    amplitude 0.921 against 0.924 analytic; the rest is particle noise, 1.4 % of ``E``), and
+    the pressure's standard deviation 270 Pa early against 250 Pa analytic. With the
+    free-surface default ``"rest"`` the energy fell to 13 % of ``E(0)`` at t = 0.1 s (85 %
+    analytic), with or without the clamp at p >= 0: the flow strains the (Lagrangian)
+    particle lattice, an area-preserving strain raises the SPH density sum (a lattice
+    strained to 0.8 dx x 1.25 dx: +1.5 %; the mean density reached 1017 kg/m^2) without any
+    compression, and measured against ``rho0`` that became a near-uniform pressure of
+    17 kPa (standard deviation 0.6 kPa) whose discrete gradient resisted the strain and
+    braked the vortex coherently (mode amplitude 0.35 against 0.92; particle noise 7 %). A
+    constant background pressure in the momentum equation (as in weakly compressible SPH)
+    makes that worse (1 kPa: 11 %, 5 kPa: 7 % of ``E(0)`` at t = 0.1 s).
+
+    Limit (open): the lattice strain keeps growing (mean density 1125 kg/m^2, closest pair
+    0.51 dx at t = 0.2 s), and with the default PCISPH ``delta`` (calibrated on the
+    unstrained lattice) the run blows up at about t = 0.22-0.26 s (also with 10 iterations,
+    a 1 kPa background pressure or a transport-velocity shift); with half the ``delta`` it
+    stayed within 2.4 % of the analytic energy up to t = 0.3 s (not tested further). Long
+    runs need particle rearrangement (shifting or a transport-velocity formulation) or a
+    ``delta`` for the strained arrangement, which the solver does not have.
 
     Args:
         dim: must be 2 (the scene is 2D; the CLI needs ``--dim 2``).
@@ -311,6 +331,7 @@ def taylor_green(
     particles = counts.pop()
     spacing = length / particles
     config_overrides.setdefault("gravity", (0.0, 0.0))
+    config_overrides.setdefault("density_reference", "mean")
     config = SPHConfig(dim=2, spacing=spacing, viscosity=viscosity, periodic=(True, True), **config_overrides)
     x = fluid_block((0.0, 0.0), (int(particles),) * 2, spacing, dtype=torch.float64)
     k = 2.0 * math.pi / length

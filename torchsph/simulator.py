@@ -191,6 +191,7 @@ class Simulator(nn.Module):
             tolerance=config.pressure_tolerance,
             max_iterations=config.max_pressure_iterations,
             check_every=config.convergence_check_every,
+            mean_reference=config.density_reference == "mean",
         )
         self.integrator = SymplecticEuler(config.dt)
         self.vorticity = None
