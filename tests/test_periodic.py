@@ -64,9 +64,10 @@ def test_taylor_green_follows_the_analytic_decay_for_0p1_s():
     0.921 vs 0.924 analytic. Tolerances 4 % on E and 1.5 % on the amplitude. With the
     free-surface ``density_reference="rest"`` the run kept 13 % of E(0) (ratio 0.16): the
     mean-density offset of the strained particle lattice became a uniform pressure that
-    braked the flow (see ``torchsph.scenes.taylor_green``).
+    braked the flow (see ``torchsph.scenes.taylor_green``). Without particle shifting (the
+    scene's default shifting rearranges the lattice around t = 0.1 s; tested below).
     """
-    scene = make_scene("taylor_green", particles=40)
+    scene = make_scene("taylor_green", particles=40, particle_shifting=0.0)
     assert scene.config.density_reference == "mean"
     sim = scene.simulator()
     state, e0 = scene.state, kinetic_energy(scene.state)
@@ -84,6 +85,107 @@ def test_taylor_green_follows_the_analytic_decay_for_0p1_s():
     assert abs(amplitude / math.exp(-2 * nu * k * k * t) - 1) < 0.015, amplitude
     p = diag.pressure  # signed, zero mean
     assert float(p.min()) < 0 < float(p.max()) and abs(float(p.mean())) < 1e-3 * float(p.abs().max())
+
+
+def closest_pair(state, length: float = 1.0) -> float:
+    """Smallest minimum-image distance between two particles of a periodic square (m)."""
+    x = state.positions.double()
+    d = x[:, None, :] - x[None, :, :]
+    d = d - length * torch.round(d / length)
+    r2 = (d * d).sum(-1)
+    r2.fill_diagonal_(float("inf"))
+    return float(r2.min().sqrt())
+
+
+def test_taylor_green_with_particle_shifting_stays_uniform_and_accurate_to_0p2_s():
+    """The scene's default Fickian shifting (``particle_shifting=1.0``, torchsph.shifting).
+
+    Measured (40 x 40): with shifting, at t = 0.2 s (100 steps) E / E_analytic = 1.037, mode
+    amplitude 0.991 of analytic, closest pair 0.83 dx (the run stays stable to t = 1 s,
+    E / E_analytic 1.078 there; see ``torchsph.scenes.taylor_green``). Without it the
+    closest pair is 0.51 dx at t = 0.2 s and the run blows up at t = 0.22-0.26 s.
+    Tolerances: 8 % on E, 3 % on the amplitude, closest pair > 0.7 dx with and < 0.6 dx
+    without shifting (both at 100 steps, before the blow-up, to keep the test short).
+    """
+    scene = make_scene("taylor_green", particles=40)
+    assert scene.config.particle_shifting == 1.0
+    sim = scene.simulator()
+    assert sim.shifting is not None
+    dx, nu, k = scene.config.spacing, scene.config.viscosity, 2 * math.pi
+    state, e0 = scene.state, kinetic_energy(scene.state)
+    steps = 100
+    for _ in range(steps):
+        state, diag = sim(state)
+    assert not bool(diag.nonfinite) and not bool(diag.neighbor_overflow) and int(diag.particles_outside) == 0
+    t = steps * scene.config.dt
+    ratio = kinetic_energy(state) / (e0 * math.exp(-4 * nu * k * k * t))
+    assert abs(ratio - 1) < 0.08, ratio
+    x, v = state.positions.double(), state.velocities.double()
+    mode = torch.stack(
+        [-torch.cos(k * x[:, 0]) * torch.sin(k * x[:, 1]), torch.sin(k * x[:, 0]) * torch.cos(k * x[:, 1])], 1
+    )
+    amplitude = float((v * mode).sum() / (mode * mode).sum())
+    assert abs(amplitude / math.exp(-2 * nu * k * k * t) - 1) < 0.03, amplitude
+    assert closest_pair(state) > 0.7 * dx
+    plain = make_scene("taylor_green", particles=40, particle_shifting=0.0)
+    psim = plain.simulator()
+    assert psim.shifting is None
+    pstate = plain.state
+    for _ in range(100):
+        pstate, _ = psim(pstate)
+    assert closest_pair(pstate) < 0.6 * dx
+
+
+def test_particle_shifting_leaves_a_uniform_lattice_and_restores_a_displaced_particle():
+    from torchsph.shifting import scene_max
+
+    speed = torch.tensor([1.0, 3.0, 2.0, 5.0, 9.0])
+    active = torch.tensor([True, True, True, True, False])
+    batch = torch.tensor([0, 0, 1, 1, 1])
+    assert torch.equal(scene_max(speed, active, batch), torch.tensor([3.0, 3.0, 5.0, 5.0, 5.0]))
+    assert float(scene_max(speed, active, None)) == 5.0
+    scene = make_scene("taylor_green", particles=24, dtype=torch.float64)
+    sim = scene.simulator()
+    st, dx = scene.state, scene.config.spacing
+    fluid, _ = sim._tables(st)
+    rho = sim.density(st.positions, st.masses, fluid)
+    shift = sim.shifting
+    moved = shift(st.positions, st.velocities, st.masses / rho, fluid, st.active)
+    assert float((moved - st.positions).abs().max()) < 1e-9 * dx  # uniform lattice: grad C = 0
+    # One particle displaced by 0.2 dx: the shift moves it back toward its lattice site,
+    # and an inactive particle is never moved.
+    i = 300
+    x = st.positions.clone()
+    x[i, 0] += 0.2 * dx
+    fluid, _ = sim._tables(st.replace(positions=x))
+    moved = shift(x, st.velocities, st.masses / rho, fluid, st.active)
+    assert float(moved[i, 0] - x[i, 0]) < -1e-4 * dx
+    inactive = st.active.clone()
+    inactive[i] = False
+    moved = shift(x, st.velocities, st.masses / rho, fluid, inactive)
+    assert torch.equal(moved[i], x[i])
+
+
+def test_particle_shifting_is_off_by_default_and_validated():
+    cfg = SPHConfig(dim=2, spacing=0.05)
+    assert cfg.particle_shifting == 0.0
+    for bad in (-0.1, 1000.0, True, "1"):
+        with pytest.raises(ValueError, match="particle_shifting"):
+            SPHConfig(dim=2, spacing=0.05, particle_shifting=bad)
+    scene = make_scene("dam_break", dim=2)
+    assert scene.config.particle_shifting == 0.0
+    sim = scene.simulator()
+    assert sim.shifting is None
+    new, _ = sim(scene.state)
+    explicit = make_scene("dam_break", dim=2, particle_shifting=0.0)
+    new0, _ = explicit.simulator()(explicit.state)
+    assert torch.equal(new.positions, new0.positions) and torch.equal(new.velocities, new0.velocities)
+    with pytest.raises(ValueError, match="fully periodic box"):  # no free-surface or wall treatment
+        make_scene("dam_break", dim=2, particle_shifting=1.0)
+    on, off = (make_scene("taylor_green", particles=24, particle_shifting=a) for a in (1.0, 0.0))
+    s_on, _ = on.simulator()(on.state)
+    s_off, _ = off.simulator()(off.state)
+    assert not torch.equal(s_on.positions, s_off.positions)  # the switch does reach the step
 
 
 def test_density_reference_is_validated_and_scene_mean_is_per_scene():

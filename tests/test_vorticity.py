@@ -602,6 +602,56 @@ def test_cli_vorticity_flags(tmp_path):
     assert main(["simulate", "dam_break", "--out", str(out), "--k-deform", "0.1"]) == 2  # needs --vorticity multilevel
 
 
+def _rotating_block_context(dim, omega):
+    """A dam-break block in rigid rotation (float64): ``(step context, offsets from the
+    centre (N, dim) in m, support radius in m)``."""
+    sc = dam_break(dim=dim, particles=(10,) * dim, dtype=torch.float64)
+    sim = sc.simulator()
+    sim.fit_capacities(sc.state)
+    r = sc.state.positions - sc.state.positions.mean(0)
+    om = torch.tensor(omega, dtype=torch.float64)
+    v = torch.stack([-om * r[:, 1], om * r[:, 0]], 1) if dim == 2 else torch.linalg.cross(om.expand_as(r), r)
+    state = sc.state.replace(velocities=v)
+    return sim.step_context(state), r, sc.config.support_radius
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_corrected_sph_curl_is_exact_for_a_rigid_rotation(dim):
+    from torchsph.vorticity import sph_vorticity
+    from torchsph.vorticity.measure import sph_velocity_gradient
+
+    omega = 1.5 if dim == 2 else [0.3, -0.5, 2.0]
+    ctx, r, _ = _rotating_block_context(dim, omega)
+    exact = torch.tensor([2 * omega] if dim == 2 else [2 * o for o in omega], dtype=torch.float64)
+    w = sph_vorticity(ctx, corrected=True)
+    assert torch.allclose(w, exact.expand_as(w), rtol=0, atol=1e-12 * float(exact.abs().max()))  # corners too
+    j = sph_velocity_gradient(ctx, corrected=True)
+    assert torch.allclose(j + j.transpose(1, 2), torch.zeros_like(j), atol=1e-12)  # rotation: antisymmetric
+    plain = sph_vorticity(ctx)  # the default
+    spacing = float((r[1] - r[0]).norm())
+    inner = (r.abs() < r.abs().max() - 2.6 * spacing).all(1)
+    ratio = plain[inner] / exact  # the plain curl reads the lattice moment times the truth
+    assert 0.7 < float(ratio.min()) and float(ratio.max()) < 0.9 and float(ratio.max() - ratio.min()) < 0.01
+
+
+def test_corrected_sph_gradient_falls_back_where_the_moment_is_singular():
+    """Two isolated particles: the moment has rank 1 (det 0), so the plain estimate is kept
+    (finite, no NaN from a singular solve, and the gradient flows)."""
+    from torchsph.vorticity.measure import sph_velocity_gradient
+
+    x = torch.tensor([[0.2, 0.2], [0.23, 0.2]], dtype=torch.float64)
+    v = torch.tensor([[0.0, 0.0], [0.0, 1.0]], dtype=torch.float64, requires_grad=True)
+    sc = dam_break(dim=2, particles=(2, 1), dtype=torch.float64)
+    sim = sc.simulator()
+    state = sc.state.replace(positions=x, velocities=v)
+    ctx = sim.step_context(state)
+    j = sph_velocity_gradient(ctx, corrected=True)
+    plain = sph_velocity_gradient(ctx)
+    assert torch.equal(j, plain) and torch.isfinite(j).all() and float(plain.detach().abs().max()) > 0
+    j.sum().backward()
+    assert torch.isfinite(v.grad).all()
+
+
 def test_enstrophy_diagnostic_is_measured_or_marked_not_measured():
     import torchsph
 

@@ -19,6 +19,10 @@ DENSITY_REFERENCES = ("rest", "mean")
 #: Fewer lattice neighbours than this (self included) is rejected: SPH sums get too noisy.
 MIN_LATTICE_NEIGHBORS = 10
 
+#: Upper bound of :attr:`SPHConfig.particle_shifting` (a shift coefficient far above the
+#: measured useful range, ~1-10, is a typo rather than a choice).
+MAX_PARTICLE_SHIFTING = 100.0
+
 
 @dataclasses.dataclass(frozen=True)
 class SPHConfig:
@@ -69,6 +73,12 @@ class SPHConfig:
             simulator's ``domain`` box wraps around (minimum-image neighbours and forces,
             positions wrapped back into the box; each such axis must be at least
             ``3 * support_radius`` long, see :class:`torchsph.neighbors.PeriodicBox`).
+        particle_shifting: dimensionless coefficient ``A`` of the Fickian particle shift
+            applied after each position update (:mod:`torchsph.shifting`, Lind et al. 2012
+            with Skillen et al. 2013's ``D = A h |u|max dt``, so each particle moves by
+            ``-A h |u|max dt grad C`` in m per step), in ``[0, 100]``; ``0.0`` (default)
+            is off. Only for fully periodic boxes (``ValueError`` otherwise): the shift has
+            no free-surface or wall treatment. :func:`torchsph.scenes.taylor_green` turns it on.
     """
 
     dim: int = 3
@@ -89,6 +99,7 @@ class SPHConfig:
     density_reference: str = "rest"
     vorticity: object | None = None
     periodic: tuple[bool, ...] | None = None
+    particle_shifting: float = 0.0
 
     def __post_init__(self) -> None:
         if self.dim not in (2, 3):
@@ -138,6 +149,17 @@ class SPHConfig:
             if len(flags) != self.dim or not all(isinstance(p, bool) for p in flags):
                 raise ValueError(f"periodic must be None or {self.dim} booleans, got {self.periodic!r}")
             object.__setattr__(self, "periodic", flags)
+        shift = self.particle_shifting
+        if isinstance(shift, bool) or not isinstance(shift, (int, float)) or not 0.0 <= shift <= MAX_PARTICLE_SHIFTING:
+            raise ValueError(
+                f"particle_shifting must be a number in [0, {MAX_PARTICLE_SHIFTING:g}] (0 = off), got {shift!r}"
+            )
+        object.__setattr__(self, "particle_shifting", float(shift))
+        if shift > 0 and not (self.periodic is not None and all(self.periodic)):
+            raise ValueError(
+                "particle_shifting needs a fully periodic box (periodic = all True): the shift has no free-surface "
+                f"or wall treatment and would push particles out of the fluid; got periodic={self.periodic!r}"
+            )
 
     def replace(self, **changes) -> SPHConfig:
         return dataclasses.replace(self, **changes)

@@ -164,28 +164,10 @@ def frame_fields(sim, state: ParticleState) -> tuple[torch.Tensor, torch.Tensor,
     (:func:`torchsph.vorticity.sph_vorticity`, ``"sph_curl"``), so frames of runs without
     the method still show where the flow rotates.
     """
-    from .context import StepContext
-    from .pairs import pair_geometry
     from .vorticity import particle_vorticity, sph_vorticity
     from .vorticity.measure import vorticity_as_3d
 
-    h = sim.config.support_radius
-    fluid, solid = sim._tables(state)
-    x = state.positions
-    bpos = None if solid is None else sim.boundary_positions.to(x.dtype)
-    bmass = None if solid is None else sim.boundary_mass.to(x.dtype)
-    rho = sim.density(x, state.masses, fluid, bpos, bmass, solid)
-    rho = torch.where(state.active, rho, torch.full_like(rho, sim.config.rest_density))
+    ctx = sim.step_context(state)
     if state.vorticity is not None:
-        return rho, particle_vorticity(state), "multilevel"
-    ctx = StepContext(
-        state=state,
-        fluid_pairs=pair_geometry(x, x, fluid, h),
-        boundary_pairs=None,
-        boundary_positions=bpos,
-        boundary_mass=bmass,
-        density=rho,
-        rest_density=sim.config.rest_density,
-        dt=sim.config.dt,
-    )
-    return rho, vorticity_as_3d(sph_vorticity(ctx)), "sph_curl"
+        return ctx.density, particle_vorticity(state), "multilevel"
+    return ctx.density, vorticity_as_3d(sph_vorticity(ctx)), "sph_curl"

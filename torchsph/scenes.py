@@ -287,8 +287,8 @@ def taylor_green(
     box the PCISPH density error is measured against the mean density, so the pressure is
     signed with zero mean, as the analytic ``p = -rho U^2/4 (cos 2kx + cos 2ky)`` is.
 
-    Measured (40 x 40, dt 0.002 s, 3 iterations): with ``density_reference="mean"``,
-    ``E / E_analytic`` = 1.002 at t = 0.02 s, 1.016 at t = 0.1 s (the Taylor–Green mode's
+    Measured (40 x 40, dt 0.002 s, 3 iterations, without particle shifting): with
+    ``density_reference="mean"``, ``E / E_analytic`` = 1.002 at t = 0.02 s, 1.016 at t = 0.1 s (the Taylor–Green mode's
     amplitude 0.921 against 0.924 analytic; the rest is particle noise, 1.4 % of ``E``), and
     the pressure's standard deviation 270 Pa early against 250 Pa analytic. With the
     free-surface default ``"rest"`` the energy fell to 13 % of ``E(0)`` at t = 0.1 s (85 %
@@ -301,13 +301,27 @@ def taylor_green(
     constant background pressure in the momentum equation (as in weakly compressible SPH)
     makes that worse (1 kPa: 11 %, 5 kPa: 7 % of ``E(0)`` at t = 0.1 s).
 
-    Limit (open): the lattice strain keeps growing (mean density 1125 kg/m^2, closest pair
-    0.51 dx at t = 0.2 s), and with the default PCISPH ``delta`` (calibrated on the
-    unstrained lattice) the run blows up at about t = 0.22-0.26 s (also with 10 iterations,
-    a 1 kPa background pressure or a transport-velocity shift); with half the ``delta`` it
-    stayed within 2.4 % of the analytic energy up to t = 0.3 s (not tested further). Long
-    runs need particle rearrangement (shifting or a transport-velocity formulation) or a
-    ``delta`` for the strained arrangement, which the solver does not have.
+    Without particle shifting the lattice strain keeps growing (mean density 1125 kg/m^2,
+    closest pair 0.51 dx at t = 0.2 s), and with the default PCISPH ``delta`` (calibrated on
+    the unstrained lattice) the run blows up at about t = 0.22-0.26 s (measured again with
+    ``particle_shifting=0``: E / E_analytic = 1.024 at t = 0.2 s, 501 at t = 0.25 s; also
+    with 10 iterations, a 1 kPa background pressure or a transport-velocity shift; half the
+    ``delta`` stayed within 2.4 % to t = 0.3 s).
+
+    The scene therefore turns on the Fickian particle shifting (``particle_shifting=1.0``,
+    :mod:`torchsph.shifting`; pass ``particle_shifting=0.0`` for the plain Lagrangian run).
+    Measured with it (40 x 40, float32, one thread, 0.1 s per step): stable to t = 1 s
+    (500 steps) with E / E_analytic = 1.004 at t = 0.04 s, 1.037 at 0.2 s, 1.046 at 0.3 s,
+    1.049 at 0.6 s, 1.063 at 0.8 s, 1.078 at 1 s, and the Taylor–Green mode amplitude
+    0.991-1.011 of analytic throughout (the energy excess is particle noise, density
+    standard deviation 2.5-4.5 kg/m^2); the closest pair stays at 0.82-0.86 dx after
+    t = 0.14 s and the mean density at 1002 kg/m^2. Caveat: the square lattice rearranges
+    once, around t = 0.1 s (closest pair 0.45 dx, a transient of particle noise:
+    E / E_analytic = 1.39 at t = 0.1 s, 1.09 at 0.14 s); the mode amplitude stays within
+    1 % through it. Stronger shifting is worse: ``particle_shifting`` 2 or 5 kept a noisy
+    arrangement (density standard deviation 25-33 kg/m^2, E / E_analytic 2.2-9 by t = 1 s,
+    mode amplitude still 0.92-0.99); 0.25 gave a larger transient (3.2 at t = 0.15 s), then
+    0.97.
 
     Args:
         dim: must be 2 (the scene is 2D; the CLI needs ``--dim 2``).
@@ -317,7 +331,8 @@ def taylor_green(
         spacing: particle spacing in m; ``length / spacing`` is rounded to whole particles.
         velocity: ``U`` in m/s.
         viscosity: kinematic viscosity ``nu`` in m^2/s.
-        config_overrides: any other :class:`SPHConfig` field (dt, ...).
+        config_overrides: any other :class:`SPHConfig` field (dt, ``particle_shifting``,
+            default 1.0 here, ...).
     """
     if dim != 2:
         raise ValueError(f"taylor_green is a 2D scene: dim must be 2, got {dim!r}")
@@ -332,6 +347,7 @@ def taylor_green(
     spacing = length / particles
     config_overrides.setdefault("gravity", (0.0, 0.0))
     config_overrides.setdefault("density_reference", "mean")
+    config_overrides.setdefault("particle_shifting", 1.0)
     config = SPHConfig(dim=2, spacing=spacing, viscosity=viscosity, periodic=(True, True), **config_overrides)
     x = fluid_block((0.0, 0.0), (int(particles),) * 2, spacing, dtype=torch.float64)
     k = 2.0 * math.pi / length

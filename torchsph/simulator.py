@@ -28,6 +28,7 @@ from .neighbors import NeighborSearch, NeighborTable, PeriodicBox, SortedCellTab
 from .pairs import pair_geometry
 from .pcisph import PCISPHPressure, lattice_gradient_moment, pcisph_delta
 from .prototype import prototype_mass
+from .shifting import ParticleShifting
 from .state import BoundaryParticles, ParticleState
 from .vorticity import MultiLevelVorticity, enstrophy
 
@@ -226,6 +227,12 @@ class Simulator(nn.Module):
             self.periodic_box.cells(h)  # ValueError naming the box when an axis is < 3 h
             self.register_buffer("domain_open", torch.tensor([not p for p in config.periodic]), persistent=False)
         self.fluid_search = NeighborSearch(h, backend=config.neighbor_backend, box=self.periodic_box)
+        # Optional Fickian particle shifting after the position update (config.particle_shifting).
+        self.shifting = None
+        if config.particle_shifting > 0:
+            self.shifting = ParticleShifting(
+                config.particle_shifting, config.spacing, h, dim, config.dt, box=self.periodic_box
+            )
         self.boundary_search = NeighborSearch(h, backend=config.neighbor_backend, box=self.periodic_box)
         # The static boundary hashed once (SortedCellTable), rebuilt when the boundary
         # tensor changes (in place or replaced) or moves; see _boundary_cells.
@@ -262,21 +269,22 @@ class Simulator(nn.Module):
             solid = self.boundary_search.query_static(cells, x, query_batch=state.batch, query_active=state.active)
         return fluid, solid
 
-    def forward(self, state: ParticleState, timer: StageTimer | None = None) -> tuple[ParticleState, StepDiagnostics]:
-        """Advance ``state`` by one ``dt``; returns ``(new_state, diagnostics)``."""
+    def step_context(self, state: ParticleState, tables=None) -> StepContext:
+        """What every block of a step reads: the neighbour tables' pair geometry and the SPH
+        density (kg/m^dim; rest density for inactive particles) of ``state``.
+
+        ``tables``: ``(fluid, boundary)`` neighbour tables already built for ``state``
+        (default: built here).
+        """
         cfg = self.config
         h = cfg.support_radius
         x = state.positions
-        if timer is not None:
-            timer.start()
-        fluid, solid = self._tables(state)
-        if timer is not None:
-            timer.mark("neighbors")
+        fluid, solid = self._tables(state) if tables is None else tables
         bpos = None if solid is None else self.boundary_positions.to(x.dtype)
         bmass = None if solid is None else self.boundary_mass.to(x.dtype)
         rho = self.density(x, state.masses, fluid, bpos, bmass, solid)
         rho = torch.where(state.active, rho, torch.full_like(rho, cfg.rest_density))
-        ctx = StepContext(
+        return StepContext(
             state=state,
             fluid_pairs=pair_geometry(x, x, fluid, h, box=self.periodic_box),
             boundary_pairs=None if solid is None else pair_geometry(x, bpos, solid, h, box=self.periodic_box),
@@ -286,6 +294,16 @@ class Simulator(nn.Module):
             rest_density=cfg.rest_density,
             dt=cfg.dt,
         )
+
+    def forward(self, state: ParticleState, timer: StageTimer | None = None) -> tuple[ParticleState, StepDiagnostics]:
+        """Advance ``state`` by one ``dt``; returns ``(new_state, diagnostics)``."""
+        if timer is not None:
+            timer.start()
+        fluid, solid = self._tables(state)
+        if timer is not None:
+            timer.mark("neighbors")
+        ctx = self.step_context(state, (fluid, solid))
+        rho = ctx.density
         if timer is not None:
             timer.mark("density")
         acc_np = sum(force(ctx) for force in self.forces)
@@ -302,6 +320,12 @@ class Simulator(nn.Module):
         if timer is not None:
             timer.mark("pressure")
         new = self.integrator(state, acc_np + pres.acceleration)
+        if self.shifting is not None:  # before the periodic wrap of _enforce_domain
+            volumes = state.masses / rho
+            x_shifted = self.shifting(
+                new.positions, new.velocities, volumes, ctx.fluid_table, state.active, state.batch
+            )
+            new = new.replace(positions=x_shifted)
         new, corrections = self._enforce_domain(new)
         new = new.replace(step=state.step + 1, vorticity=vstate)
         ens = enstrophy(ctx).detach() if self.track_enstrophy else rho.new_full((), float("nan"))
