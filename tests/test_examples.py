@@ -38,3 +38,18 @@ def test_vorticity_comparison_example_writes_its_outputs(tmp_path, monkeypatch, 
         assert len(list((tmp_path / run / "frames").glob("frame_*.ply"))) == 2
         assert (tmp_path / run / "renders" / "animation.gif").is_file()
         assert list((tmp_path / run / "tensorboard").glob("events.*"))
+
+
+def test_taylor_green_example_reports_the_decay(tmp_path, monkeypatch, capsys):
+    import json
+
+    argv = ["taylor_green.py", "--particles", "16", "--steps", "10", "--report-every", "5", "--out", str(tmp_path)]
+    monkeypatch.setattr(sys, "argv", argv)
+    try:
+        runpy.run_path(str(EXAMPLES / "taylor_green.py"), run_name="__main__")
+    except SystemExit as exit_:
+        assert exit_.code == 0
+    assert "E/E_analytic" in capsys.readouterr().out
+    rows = json.loads((tmp_path / "report.json").read_text())["rows"]
+    assert [r["step"] for r in rows] == [5, 10] and not rows[-1]["diverged"]
+    assert abs(rows[-1]["mode_amplitude_over_analytic"] - 1) < 0.05
