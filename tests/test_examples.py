@@ -53,3 +53,17 @@ def test_taylor_green_example_reports_the_decay(tmp_path, monkeypatch, capsys):
     rows = json.loads((tmp_path / "report.json").read_text())["rows"]
     assert [r["step"] for r in rows] == [5, 10] and not rows[-1]["diverged"]
     assert abs(rows[-1]["mode_amplitude_over_analytic"] - 1) < 0.05
+
+
+def test_learn_viscosity_example_recovers_the_viscosity_through_the_simulator(tmp_path, monkeypatch, capsys):
+    # Gradients of a 10-step rollout with respect to nu drive Adam from 0.002 to the true 0.01.
+    argv = ["learn_viscosity.py", "--particles", "12", "--rollout", "10", "--iterations", "40"]
+    monkeypatch.setattr(sys, "argv", argv + ["--tensorboard", str(tmp_path)])
+    try:
+        runpy.run_path(str(EXAMPLES / "learn_viscosity.py"), run_name="__main__")
+    except SystemExit as exit_:
+        assert exit_.code == 0
+    out = capsys.readouterr().out
+    nu = float(out.split("recovered nu = ")[1].split()[0])
+    assert abs(nu / 0.01 - 1) < 0.01, out[-400:]
+    assert list(tmp_path.glob("events.*"))
