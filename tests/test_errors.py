@@ -96,3 +96,13 @@ def test_divergence_raises_with_step_and_quantity():
     assert err.quantity in ("cfl", "density_error_max", "nonfinite")
     assert 0 <= err.step < 50
     assert f"step {err.step}" in str(err) and "smaller dt" in str(err)
+
+
+def test_divergence_step_is_the_states_own_step_counter():
+    # A run resumed from step 10 reports the step as the uninterrupted run would.
+    sc = torchsph.dam_break(dim=2, particles=(6, 8), spacing=0.05, tank=(0.8, 3.0), dt=0.03)
+    sim = sc.simulator()
+    state = sc.state.replace(step=10, velocities=torch.full_like(sc.state.velocities, -20.0))
+    with pytest.raises(SimulationDiverged) as info:
+        sim.run(state, 50, check_every=5)
+    assert 10 <= info.value.step < 60 and f"step {info.value.step}" in str(info.value)

@@ -9,8 +9,9 @@ class SimulationDiverged(RuntimeError):
     """A simulation produced non-finite values or left the physical regime.
 
     Attributes:
-        step: index of the first step at which the problem was detected (0-based,
-            counted from the start of the run).
+        step: the first step at which the problem was detected, as the state's own step
+            counter (``ParticleState.step`` before that step; 0-based), so a resumed run
+            reports the same step as the uninterrupted one.
         quantity: name of the offending diagnostic (e.g. ``"density_error_max"``).
         value: its value.
     """

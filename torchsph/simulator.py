@@ -527,7 +527,7 @@ class Simulator(nn.Module):
                     self.vorticity.fit_capacities(stacked["occupied_cells"].amax(0).tolist())
                 state = start_state
                 continue
-            self.check_divergence(stacked, done)
+            self.check_divergence(stacked, start_state.step)  # absolute: the state's own step counter
             self._check_level_cfl(stacked, done)
             done += n
             if callback is not None:
