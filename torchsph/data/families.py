@@ -14,6 +14,11 @@ Families:
   each with a random uniform velocity (``fluid.velocity``). Overlapping shapes merge;
   a lattice site covered twice keeps the first shape's velocity.
 * ``dam_break``: one block of random size in the corner at the origin.
+* ``taylor_green``: the 2D Taylor-Green vortex of :func:`torchsph.scenes.taylor_green` in
+  the doubly periodic square box of side ``L``: the full lattice, with
+  ``u = -U cos(k (x - x0)) sin(k (y - y0))``, ``v = U sin(k (x - x0)) cos(k (y - y0))``,
+  ``k = 2 pi / L``; the amplitude ``U`` is drawn from ``fluid.velocity``, the phase shift
+  ``(x0, y0)`` uniformly in ``[0, L)^2``, then the viscosity (in that order).
 
 A spec's ``[obstacle]`` is kept clear by validation (``fluid.region`` may not overlap its
 bounding box), so the fluid never starts inside it.
@@ -85,6 +90,8 @@ def sample_trajectory(spec: DatasetSpec, split: str, index: int, attempt: int = 
     """Draw the initial condition of trajectory ``index`` of ``split`` (see the module docstring)."""
     seed = trajectory_seed(spec.trajectory_hash, spec.values["seed"], split, index, attempt)
     g = torch.Generator().manual_seed(seed)
+    if spec.values["family"] == "taylor_green":
+        return _taylor_green(spec, g, seed)
     fl, dim, dx = spec["fluid"], spec.dim, spec.spacing
     box_cells = [round(s / dx) for s in spec["box"]["size"]]
     n_shapes = _integer(g, *fl["count"])
@@ -122,4 +129,29 @@ def sample_trajectory(spec: DatasetSpec, split: str, index: int, attempt: int = 
         viscosity=viscosity,
         seed=seed,
         params={"shapes": shapes, "viscosity": viscosity},
+    )
+
+
+def taylor_green_velocity(positions: torch.Tensor, amplitude: float, phase, length: float) -> torch.Tensor:
+    """Taylor-Green velocity ``(N, 2)`` (m/s) at ``positions`` ``(N, 2)`` (m), see the module docstring."""
+    k = 2.0 * math.pi / length
+    x = k * (positions[:, 0] - phase[0])
+    y = k * (positions[:, 1] - phase[1])
+    return amplitude * torch.stack([-torch.cos(x) * torch.sin(y), torch.sin(x) * torch.cos(y)], 1)
+
+
+def _taylor_green(spec: DatasetSpec, g: torch.Generator, seed: int) -> TrajectoryInit:
+    dx, length = spec.spacing, spec["box"]["size"][0]
+    n = round(length / dx)
+    amplitude = _uniform(g, *spec["fluid"]["velocity"])
+    phase = [_uniform(g, 0.0, length) for _ in range(2)]
+    viscosity = _uniform(g, *spec["solver"]["viscosity"])
+    axis = (torch.arange(n, dtype=torch.float64) + 0.5) * dx
+    positions = torch.stack(torch.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)  # x slowest
+    return TrajectoryInit(
+        positions=positions,
+        velocities=taylor_green_velocity(positions, amplitude, phase, length),
+        viscosity=viscosity,
+        seed=seed,
+        params={"velocity_amplitude": amplitude, "phase_m": phase, "viscosity": viscosity},
     )

@@ -45,8 +45,8 @@ from .families import sample_trajectory
 from .io import sha256_file, write_json_atomic, write_npz
 from .report import Progress, write_tensorboard
 from .simulate import BatchRun, output_bounds, solver_config
-from .spec import DatasetSpec, load_spec
-from .stats import RunningStats, merge_all, metadata_stats, trajectory_stats
+from .spec import DatasetSpec, load_spec, periodic_axes
+from .stats import RunningStats, frame_differences, merge_all, metadata_stats, trajectory_stats
 
 CRASH_ENV = "TORCHSPH_GENERATE_CRASH"
 #: Tolerance of the post-write check on normalised accelerations.
@@ -329,7 +329,7 @@ def _train_partials(spec, store, mine) -> np.ndarray:
             continue
         for i in indices:
             pos, types, _ = store.load(split, i)
-            vel, acc = trajectory_stats(pos, _fluid_mask(types))
+            vel, acc = trajectory_stats(pos, _fluid_mask(types), spec["box"]["size"], periodic_axes(spec))
             partial[i, 0], partial[i, 1] = vel.to_array(), acc.to_array()
     return partial
 
@@ -376,6 +376,7 @@ def _merge(spec: DatasetSpec, out: Path, store: ShardStore, vel: RunningStats, a
         stats=metadata_stats(vel, acc),
         num_particles_max=n_max,
         dx=spec.spacing,
+        periodic=periodic_axes(spec),
         extra={
             "version": __version__,
             "spec_name": spec.values["name"],
@@ -446,10 +447,16 @@ def check_outputs(out: Path, meta: dict, fmts) -> dict:
         trajs, fluid = formats.read_gns(files["gns"]), formats.GNS_TYPES[int(ParticleType.FLUID)]
     else:
         trajs, fluid = formats.read_lagrangebench(files["lagrangebench"]), 0
+    bounds = np.asarray(meta["bounds"], dtype=np.float64)
+    periodic = meta["periodic_boundary_conditions"]  # minimum-image differences across a periodic box
     parts = []
     for pos, types in trajs:
         x = pos[:, types == fluid].astype(np.float64)
-        parts.append((x[2:] - 2 * x[1:-1] + x[:-2]).reshape(-1, x.shape[-1]))
+        if any(periodic):
+            _, acc = frame_differences(x, bounds[:, 1] - bounds[:, 0], periodic)
+        else:
+            acc = x[2:] - 2 * x[1:-1] + x[:-2]
+        parts.append(acc.reshape(-1, x.shape[-1]))
     a = np.concatenate(parts)
     mean_raw, std_raw = a.mean(0), a.std(0)
     z = (a - np.asarray(meta["acc_mean"])) / np.asarray(meta["acc_std"])

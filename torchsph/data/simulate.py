@@ -7,6 +7,12 @@ positions each ``write_every`` steps. An optional mesh obstacle (``[obstacle]``)
 walls as Akinci boundary particles. Each member keeps its own viscosity (a per-particle
 viscosity block replaces the simulator's scalar one). The result of a member does not
 depend on which other members share its batch in the fixed-iteration PCISPH mode.
+
+Periodic families (``taylor_green``, see :func:`~torchsph.data.spec.periodic_axes`) run in
+the closed periodic box ``[0, size]`` (the domain and the metadata ``bounds``) without
+walls or gravity, with ``density_reference="mean"`` and ``solver.particle_shifting``, as
+:func:`torchsph.scenes.taylor_green` (per scene: the mean density and the shifting's
+``|u|max`` are taken per batch member).
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from ..prototype import prototype_mass
 from ..simulator import Simulator
 from ..state import BoundaryParticles, ParticleState, ParticleType
 from .families import TrajectoryInit
-from .spec import DatasetSpec, obstacle_mesh_path
+from .spec import DatasetSpec, obstacle_mesh_path, periodic_axes
 
 #: Sampled obstacles by spec hash (sampling a mesh surface takes a moment; every group reuses it).
 _OBSTACLES: dict[str, BoundaryParticles] = {}
@@ -60,6 +66,13 @@ def solver_config(spec: DatasetSpec) -> SPHConfig:
     if so["support_ratio"] is not None:
         kwargs["support_radius"] = so["support_ratio"] * so["spacing"]
     kwargs.update(vorticity_options(spec))
+    if any(periodic_axes(spec)):
+        kwargs.update(
+            periodic=tuple(periodic_axes(spec)),
+            density_reference="mean",
+            particle_shifting=so["particle_shifting"],
+            gravity=(0.0,) * spec.dim,
+        )
     return SPHConfig(
         dim=spec.dim,
         spacing=so["spacing"],
@@ -126,6 +139,9 @@ def solid_particles(spec: DatasetSpec, config: SPHConfig) -> tuple[torch.Tensor,
     sampled layer gets Akinci's own-sum volumes.
     """
     cfg = config
+    if any(periodic_axes(spec)):  # a closed periodic box: no walls (and no obstacle, validated)
+        empty = torch.zeros((0, spec.dim), dtype=torch.float64)
+        return empty, torch.zeros(0, dtype=torch.float64), 0
     walls = wall_points(spec, cfg)
     mass = prototype_mass(cfg.spacing, cfg.support_radius, cfg.dim, cfg.rest_density, cfg.density_kernel)
     wall_mass = boundary_particles(walls, cfg.support_radius, cfg.rest_density, volume=mass / cfg.rest_density).mass
@@ -136,13 +152,17 @@ def solid_particles(spec: DatasetSpec, config: SPHConfig) -> tuple[torch.Tensor,
 
 
 def domain_box(spec: DatasetSpec) -> tuple[list[float], list[float]]:
-    """Box fluid centres stay in: the interior grown by half a spacing (m)."""
+    """Box fluid centres stay in: the interior grown by half a spacing (m); a periodic box
+    itself (the period)."""
+    if any(periodic_axes(spec)):
+        return [0.0] * spec.dim, list(spec["box"]["size"])
     half = 0.5 * spec.spacing
     return [-half] * spec.dim, [s + half for s in spec["box"]["size"]]
 
 
 def output_bounds(spec: DatasetSpec, config: SPHConfig) -> list[list[float]]:
-    """``bounds`` of the metadata: the fluid domain, or the wall shell when walls are written."""
+    """``bounds`` of the metadata: the fluid domain (a periodic box: the box), or the wall shell
+    when walls are written."""
     if spec["box"]["walls_in_output"]:
         pad = wall_layers(config) * spec.spacing
         return [[-pad, s + pad] for s in spec["box"]["size"]]
@@ -197,13 +217,17 @@ class BatchRun:
         x = torch.cat([i.positions for i in self.inits]).to(device=dev, dtype=dt)
         v = torch.cat([i.velocities for i in self.inits]).to(device=dev, dtype=dt)
         mass = prototype_mass(cfg.spacing, cfg.support_radius, cfg.dim, cfg.rest_density, cfg.density_kernel)
-        batch = member.to(dev) if len(sizes) > 1 else None
+        # a periodic box's per-scene means (density reference) sum in index order with a batch index
+        # and pairwise without one: a solo periodic run gets the index too, to equal its batched self
+        batch = member.to(dev) if len(sizes) > 1 or any(periodic_axes(self.spec)) else None
         state = ParticleState.from_positions(x, mass, velocities=v, batch=batch)
         ns, members = self.solid.shape[0], len(sizes)
         solid_batch = torch.arange(members).repeat_interleave(ns).to(dev) if batch is not None else None
-        boundary = BoundaryParticles(
-            self.solid.repeat(members, 1).to(dev, dt), self.solid_mass.repeat(members).to(dev, dt), solid_batch
-        )
+        boundary = None
+        if ns:
+            boundary = BoundaryParticles(
+                self.solid.repeat(members, 1).to(dev, dt), self.solid_mass.repeat(members).to(dev, dt), solid_batch
+            )
         nu = torch.tensor([i.viscosity for i in self.inits], dtype=torch.float64)[member].to(dev)
         return state, boundary, nu, member.to(dev)
 
@@ -250,22 +274,27 @@ class _DensityMeter:
     def __init__(self, sim: Simulator, state: ParticleState, member: torch.Tensor, members: int):
         self.sim, self.member, self.members = sim, member, members
         h = sim.config.support_radius
-        self.fluid = NeighborSearch(h, backend=sim.config.neighbor_backend)
-        self.solid = NeighborSearch(h, backend=sim.config.neighbor_backend)
+        self.fluid = NeighborSearch(h, backend=sim.config.neighbor_backend, box=sim.periodic_box)
+        self.solid = NeighborSearch(h, backend=sim.config.neighbor_backend, box=sim.periodic_box)
 
     def __call__(self, st: ParticleState) -> np.ndarray:
         sim, x = self.sim, st.positions
         fb = {} if st.batch is None else {"query_batch": st.batch, "source_batch": st.batch}
         sb = {} if st.batch is None else {"query_batch": st.batch, "source_batch": sim.boundary_batch}
-        bpos = sim.boundary_positions.to(x.dtype)
+        walls = sim.boundary_positions is not None
+        bpos = sim.boundary_positions.to(x.dtype) if walls else None
+        bmass = sim.boundary_mass.to(x.dtype) if walls else None
+        solid = None
         for _ in range(8):
             fluid = self.fluid(x, x, **fb)
-            solid = self.solid(x, bpos, **sb)
-            if not (bool(fluid.overflow) or bool(solid.overflow)):
+            if walls:
+                solid = self.solid(x, bpos, **sb)
+            if not (bool(fluid.overflow) or (walls and bool(solid.overflow))):
                 break
             self.fluid.fit(fluid)
-            self.solid.fit(solid)
-        rho = sim.density(x, st.masses, fluid, bpos, sim.boundary_mass.to(x.dtype), solid)
+            if walls:
+                self.solid.fit(solid)
+        rho = sim.density(x, st.masses, fluid, bpos, bmass, solid)
         comp = (rho / sim.config.rest_density - 1.0).clamp(min=0.0).to(torch.float64)
         n = torch.bincount(self.member, minlength=self.members).clamp(min=1).to(torch.float64)
         mean = torch.zeros(self.members, dtype=torch.float64, device=x.device).index_add_(0, self.member, comp) / n

@@ -10,17 +10,22 @@ Layout (all lengths in m, velocities in m/s, times in s; a range is ``[lo, hi]``
 single number)::
 
     name = "water_drop_2d"
-    family = "drops"            # "drops": blocks/balls anywhere; "dam_break": one block in the corner
+    family = "drops"            # "drops": blocks/balls anywhere; "dam_break": one block in the corner;
+                                # "taylor_green": a 2D Taylor-Green vortex filling a periodic box
     dim = 2
     seed = 0
     [splits]      train = 100, valid = 10, test = 10
     [trajectory]  frames = 1000, write_every = 5, batch_size = 8, max_retries = 3
-    [box]         size = [1.0, 1.0], walls_in_output = false
+    [box]         size = [1.0, 1.0], walls_in_output = false,
+                  periodic = [true, true] (taylor_green only, which implies it)
     [solver]      spacing, dt, viscosity (range), pressure_iterations, support_ratio,
-                  vorticity = "none" | "multilevel", dtype = "float32" | "float64"
+                  vorticity = "none" | "multilevel", dtype = "float32" | "float64",
+                  particle_shifting (taylor_green only, default 1.0; see SPHConfig)
     [vorticity]   keyword arguments of torchsph.vorticity.VorticityConfig (multilevel only)
     [fluid]       count (range of ints), shapes = ["block", "ball"], size = [range per axis],
-                  velocity = [range per axis], region = [range per axis] (where blocks may lie)
+                  velocity = [range per axis], region = [range per axis] (where blocks may lie);
+                  taylor_green: only velocity = the amplitude U (one range, default 1.0 m/s),
+                  the fluid fills the box
     [output]      formats = ["gns", "lagrangebench"], connectivity_radius
     [obstacle]    optional, 3D: mesh = "default" (torchsph.obstacles.default_obstacle) or a mesh
                   file relative to the spec, size (largest extent), centre; the fluid region
@@ -38,12 +43,16 @@ import math
 import os
 from pathlib import Path
 
+from ..config import MAX_PARTICLE_SHIFTING
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: the tomli backport
     import tomli as tomllib
 
-FAMILIES = ("drops", "dam_break")
+FAMILIES = ("drops", "dam_break", "taylor_green")
+#: Families whose box is periodic on every axis (no walls, the fluid fills the box).
+PERIODIC_FAMILIES = ("taylor_green",)
 SHAPES = ("block", "ball")
 FORMATS = ("gns", "lagrangebench")
 VORTICITY = ("none", "multilevel")
@@ -55,7 +64,9 @@ SCHEMA = {
     "": {"name": "dataset", "family": REQUIRED, "dim": REQUIRED, "seed": 0},
     "splits": {"train": REQUIRED, "valid": 0, "test": 0},
     "trajectory": {"frames": REQUIRED, "write_every": 1, "batch_size": 1, "max_retries": 3},
-    "box": {"size": REQUIRED, "walls_in_output": False},
+    # box.periodic and solver.particle_shifting are dropped from the resolved values of
+    # non-periodic families (so their hashes stay what they were before these keys existed)
+    "box": {"size": REQUIRED, "walls_in_output": False, "periodic": None},
     "solver": {
         "spacing": REQUIRED,
         "dt": REQUIRED,
@@ -64,9 +75,11 @@ SCHEMA = {
         "support_ratio": None,
         "vorticity": "none",
         "dtype": "float32",
+        "particle_shifting": None,
     },
     "vorticity": None,  # free-form table, checked by VorticityConfig itself
-    "fluid": {"count": 1, "shapes": ["block"], "size": REQUIRED, "velocity": None, "region": None},
+    "fluid": {"count": 1, "shapes": ["block"], "size": None, "velocity": None, "region": None},  # size: required
+    # except for taylor_green (checked in _validate)
     "output": {"formats": list(FORMATS), "connectivity_radius": None},
     "obstacle": {"mesh": "default", "size": REQUIRED, "centre": REQUIRED},  # optional table (3D only)
 }
@@ -120,6 +133,11 @@ class DatasetSpec:
 
     def split_sizes(self) -> dict[str, int]:
         return {k: self.values["splits"][k] for k in ("train", "valid", "test")}
+
+
+def periodic_axes(spec: DatasetSpec) -> list[bool]:
+    """Per-axis periodicity of the spec's box (all ``False`` outside the periodic families)."""
+    return list(spec["box"].get("periodic") or [False] * spec.dim)
 
 
 def load_spec(path: str | os.PathLike, small: bool = False) -> DatasetSpec:
@@ -280,6 +298,9 @@ def _validate(v: dict) -> None:
     dim = _int(v["dim"], "dim")
     if dim not in (2, 3):
         raise ValueError(f"dim must be 2 or 3, got {dim}")
+    periodic = v["family"] in PERIODIC_FAMILIES
+    if v["family"] == "taylor_green" and dim != 2:
+        raise ValueError(f"dim must be 2 for family 'taylor_green', got {dim}")
     _int(v["seed"], "seed", 0)
     sp = v["splits"]
     _int(sp["train"], "splits.train", 1)
@@ -304,6 +325,17 @@ def _validate(v: dict) -> None:
         raise ValueError("a [vorticity] table was given but solver.vorticity is 'none'")
     if so["dtype"] not in DTYPES:
         raise ValueError(f"solver.dtype must be one of {DTYPES}, got {so['dtype']!r}")
+    shift = so.pop("particle_shifting")
+    if periodic:
+        shift = 1.0 if shift is None else _float(shift, "solver.particle_shifting", nonnegative=True)
+        if shift > MAX_PARTICLE_SHIFTING:
+            raise ValueError(f"solver.particle_shifting must be <= {MAX_PARTICLE_SHIFTING:g}, got {shift}")
+        so["particle_shifting"] = shift
+    elif shift is not None and shift != 0:
+        raise ValueError(
+            f"solver.particle_shifting needs a fully periodic box (family 'taylor_green'), got {shift!r} "
+            f"for family {v['family']!r}"
+        )
 
     box = v["box"]
     if not isinstance(box["size"], list) or len(box["size"]) != dim:
@@ -315,8 +347,60 @@ def _validate(v: dict) -> None:
             raise ValueError(f"box.size[{a}]={s} must be a whole number of solver.spacing={dx} steps")
     if not isinstance(box["walls_in_output"], bool):
         raise ValueError(f"box.walls_in_output must be true or false, got {box['walls_in_output']!r}")
+    flags = box.pop("periodic")
+    if flags is not None and (not isinstance(flags, list) or len(flags) != dim or
+                              any(not isinstance(f, bool) for f in flags)):
+        raise ValueError(f"box.periodic must be a list of {dim} booleans, got {flags!r}")
+    if periodic:
+        if flags is not None and not all(flags):
+            raise ValueError(f"box.periodic must be all true for family {v['family']!r} (a closed periodic box), "
+                             f"got {flags}")
+        if box["walls_in_output"]:
+            raise ValueError(f"box.walls_in_output must be false for family {v['family']!r} (a periodic box has "
+                             "no walls)")
+        if len(set(box["size"])) != 1:
+            raise ValueError(f"box.size must be a square for family 'taylor_green', got {box['size']}")
+        box["periodic"] = [True] * dim
+    elif flags is not None and any(flags):
+        raise ValueError(f"box.periodic: periodic boxes need family 'taylor_green', got {flags} for family "
+                         f"{v['family']!r}")
 
     fl = v["fluid"]
+    if periodic:
+        _validate_periodic_fluid(fl)
+    else:
+        _validate_fluid(v, fl, dim, dx)
+
+    if v["obstacle"] is not None:
+        _validate_obstacle(v, dim, dx)
+
+    out = v["output"]
+    if not isinstance(out["formats"], list) or not out["formats"] or any(f not in FORMATS for f in out["formats"]):
+        raise ValueError(f"output.formats must be a non-empty list of {FORMATS}, got {out['formats']!r}")
+    if len(set(out["formats"])) != len(out["formats"]):
+        raise ValueError(f"output.formats lists a format twice: {out['formats']}")
+    if out["connectivity_radius"] is None:
+        out["connectivity_radius"] = 1.45 * dx  # LagrangeBench's choice
+    _float(out["connectivity_radius"], "output.connectivity_radius", positive=True)
+
+
+def _validate_periodic_fluid(fl: dict) -> None:
+    """taylor_green: the fluid fills the box; ``fluid.velocity`` is the amplitude range of U."""
+    for key, default in (("count", 1), ("shapes", ["block"]), ("size", None), ("region", None)):
+        if fl[key] != default:
+            raise ValueError(f"fluid.{key} does not apply to family 'taylor_green' (the fluid fills the periodic "
+                             f"box), got {fl[key]!r}")
+    fl["count"] = [1, 1]
+    velocity = 1.0 if fl["velocity"] is None else fl["velocity"]
+    if isinstance(velocity, list) and len(velocity) == 1:  # [[lo, hi]]: one range, as per-axis ranges are written
+        velocity = velocity[0]
+    fl["velocity"] = _range(velocity, "fluid.velocity", nonnegative=True)
+
+
+def _validate_fluid(v: dict, fl: dict, dim: int, dx: float) -> None:
+    box = v["box"]
+    if fl["size"] is None:
+        raise ValueError("missing required key fluid.size")
     count = _range(fl["count"], "fluid.count")
     if count[0] < 1 or any(c != int(c) for c in count):
         raise ValueError(f"fluid.count must be whole numbers >= 1, got {fl['count']!r}")
@@ -347,18 +431,6 @@ def _validate(v: dict) -> None:
                 f"fluid.size[0] (the ball diameter) up to {fl['size'][0][1]} m does not fit axis {a} "
                 f"of the region ({hi - lo:g} m)"
             )
-
-    if v["obstacle"] is not None:
-        _validate_obstacle(v, dim, dx)
-
-    out = v["output"]
-    if not isinstance(out["formats"], list) or not out["formats"] or any(f not in FORMATS for f in out["formats"]):
-        raise ValueError(f"output.formats must be a non-empty list of {FORMATS}, got {out['formats']!r}")
-    if len(set(out["formats"])) != len(out["formats"]):
-        raise ValueError(f"output.formats lists a format twice: {out['formats']}")
-    if out["connectivity_radius"] is None:
-        out["connectivity_radius"] = 1.45 * dx  # LagrangeBench's choice
-    _float(out["connectivity_radius"], "output.connectivity_radius", positive=True)
 
 
 def _validate_obstacle(v: dict, dim: int, dx: float) -> None:
