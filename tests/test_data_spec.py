@@ -16,14 +16,19 @@ BASE = {
     "trajectory": {"frames": 8, "write_every": 2},
     "box": {"size": [0.4, 0.4]},
     "solver": {"spacing": 0.02, "dt": 0.002, "viscosity": [0.001, 0.01]},
-    "fluid": {"count": [1, 3], "shapes": ["block", "ball"], "size": [[0.06, 0.2], [0.06, 0.2]],
-              "velocity": [[-1, 1], [-1, 0]]},
+    "fluid": {
+        "count": [1, 3],
+        "shapes": ["block", "ball"],
+        "size": [[0.06, 0.2], [0.06, 0.2]],
+        "velocity": [[-1, 1], [-1, 0]],
+    },
     "small": {"splits": {"train": 1}},
 }
 
 
-def spec_with(path, value):
-    raw = copy.deepcopy(BASE)
+def spec_with(path, value, base=None):
+    """A copy of ``base`` (default :data:`BASE`) with the key at ``path`` set to ``value``."""
+    raw = copy.deepcopy(BASE if base is None else base)
     node = raw
     for k in path[:-1]:
         node = node.setdefault(k, {})

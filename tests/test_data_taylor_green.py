@@ -8,6 +8,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import test_data_spec
 import torch
 
 from torchsph.cli import main
@@ -40,12 +41,7 @@ def one_thread():
 
 
 def spec_with(path, value, base=TGV):
-    raw = copy.deepcopy(base)
-    node = raw
-    for k in path[:-1]:
-        node = node.setdefault(k, {})
-    node[path[-1]] = value
-    return raw
+    return test_data_spec.spec_with(path, value, base)
 
 
 def test_spec_resolves_a_periodic_box():
@@ -90,11 +86,14 @@ def test_bad_values_name_the_key(path, value, key):
         parse_spec(spec_with(path, value))
 
 
-@pytest.mark.parametrize(("path", "value", "key"), [
-    (("box", "periodic"), [True, True], "box.periodic"),
-    (("solver", "particle_shifting"), 1.0, "solver.particle_shifting"),
-    (("fluid", "size"), None, "fluid.size"),
-])
+@pytest.mark.parametrize(
+    ("path", "value", "key"),
+    [
+        (("box", "periodic"), [True, True], "box.periodic"),
+        (("solver", "particle_shifting"), 1.0, "solver.particle_shifting"),
+        (("fluid", "size"), None, "fluid.size"),
+    ],
+)
 def test_periodic_keys_need_the_family(path, value, key):
     drops = spec_with(("family",), "drops")
     drops["fluid"] = {"size": [[0.1, 0.2], [0.1, 0.2]]}
@@ -131,8 +130,9 @@ def test_sampled_vortex_is_the_drawn_taylor_green_field():
         assert 0.9 * U < np.abs(v).max() <= U + 1e-12
         # discrete divergence (periodic central differences on the lattice) vanishes
         g = v.reshape(n, n, 2)
-        div = (np.roll(g[..., 0], -1, 0) - np.roll(g[..., 0], 1, 0) + np.roll(g[..., 1], -1, 1)
-               - np.roll(g[..., 1], 1, 1)) / (2 * dx)
+        div = (
+            np.roll(g[..., 0], -1, 0) - np.roll(g[..., 0], 1, 0) + np.roll(g[..., 1], -1, 1) - np.roll(g[..., 1], 1, 1)
+        ) / (2 * dx)
         assert np.abs(div).max() < 1e-9 * U / dx
     again = sample_trajectory(spec, "train", 1)
     assert again.params == inits[1].params

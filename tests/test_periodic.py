@@ -74,17 +74,24 @@ def test_taylor_green_follows_the_analytic_decay_for_0p1_s():
     for _ in range(50):
         state, diag = sim(state)
     assert not bool(diag.nonfinite) and not bool(diag.neighbor_overflow)
-    t, nu, k = 50 * scene.config.dt, scene.config.viscosity, 2 * math.pi
-    ratio = kinetic_energy(state) / (e0 * math.exp(-4 * nu * k * k * t))
+    ratio, amplitude = taylor_green_errors(scene, state, e0)
     assert abs(ratio - 1) < 0.04, ratio
+    assert abs(amplitude - 1) < 0.015, amplitude
+    p = diag.pressure  # signed, zero mean
+    assert float(p.min()) < 0 < float(p.max()) and abs(float(p.mean())) < 1e-3 * float(p.abs().max())
+
+
+def taylor_green_errors(scene, state, e0: float) -> tuple[float, float]:
+    """``(E / E_analytic, mode amplitude / analytic)`` of a Taylor-Green ``state`` at its
+    ``state.step`` (box side 1 m, ``k = 2 pi``; ``e0`` the initial kinetic energy)."""
+    t, nu, k = state.step * scene.config.dt, scene.config.viscosity, 2 * math.pi
+    decay = math.exp(-2 * nu * k * k * t)
     x, v = state.positions.double(), state.velocities.double()
     mode = torch.stack(
         [-torch.cos(k * x[:, 0]) * torch.sin(k * x[:, 1]), torch.sin(k * x[:, 0]) * torch.cos(k * x[:, 1])], 1
     )
     amplitude = float((v * mode).sum() / (mode * mode).sum())
-    assert abs(amplitude / math.exp(-2 * nu * k * k * t) - 1) < 0.015, amplitude
-    p = diag.pressure  # signed, zero mean
-    assert float(p.min()) < 0 < float(p.max()) and abs(float(p.mean())) < 1e-3 * float(p.abs().max())
+    return kinetic_energy(state) / (e0 * decay * decay), amplitude / decay
 
 
 def closest_pair(state, length: float = 1.0) -> float:
@@ -111,21 +118,15 @@ def test_taylor_green_with_particle_shifting_stays_uniform_and_accurate_to_0p2_s
     assert scene.config.particle_shifting == 1.0
     sim = scene.simulator()
     assert sim.shifting is not None
-    dx, nu, k = scene.config.spacing, scene.config.viscosity, 2 * math.pi
+    dx = scene.config.spacing
     state, e0 = scene.state, kinetic_energy(scene.state)
     steps = 100
     for _ in range(steps):
         state, diag = sim(state)
     assert not bool(diag.nonfinite) and not bool(diag.neighbor_overflow) and int(diag.particles_outside) == 0
-    t = steps * scene.config.dt
-    ratio = kinetic_energy(state) / (e0 * math.exp(-4 * nu * k * k * t))
+    ratio, amplitude = taylor_green_errors(scene, state, e0)
     assert abs(ratio - 1) < 0.08, ratio
-    x, v = state.positions.double(), state.velocities.double()
-    mode = torch.stack(
-        [-torch.cos(k * x[:, 0]) * torch.sin(k * x[:, 1]), torch.sin(k * x[:, 0]) * torch.cos(k * x[:, 1])], 1
-    )
-    amplitude = float((v * mode).sum() / (mode * mode).sum())
-    assert abs(amplitude / math.exp(-2 * nu * k * k * t) - 1) < 0.03, amplitude
+    assert abs(amplitude - 1) < 0.03, amplitude
     assert closest_pair(state) > 0.7 * dx
     plain = make_scene("taylor_green", particles=40, particle_shifting=0.0)
     psim = plain.simulator()
