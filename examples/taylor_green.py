@@ -18,10 +18,8 @@ import json
 import math
 from pathlib import Path
 
-import torch
-
 from torchsph.errors import SimulationDiverged
-from torchsph.scenes import taylor_green
+from torchsph.scenes import taylor_green, taylor_green_velocity
 
 
 class TaylorGreen:
@@ -50,11 +48,11 @@ class TaylorGreen:
     def render(self) -> dict:
         cfg = self.scene.config
         t = self.state.step * cfg.dt
-        k = 2.0 * math.pi / (self.scene.domain[1][0] - self.scene.domain[0][0])
+        length = self.scene.domain[1][0] - self.scene.domain[0][0]
+        k = 2.0 * math.pi / length
         decay = math.exp(-2.0 * cfg.viscosity * k * k * t)
         x, v = self.state.positions.double(), self.state.velocities.double()
-        mode = torch.stack([-torch.cos(k * x[:, 0]) * torch.sin(k * x[:, 1]),
-                            torch.sin(k * x[:, 0]) * torch.cos(k * x[:, 1])], 1)  # fmt: skip
+        mode = taylor_green_velocity(x, length=length)
         amplitude = float((v * mode).sum() / (mode * mode).sum())
         return {
             "step": self.state.step,

@@ -8,7 +8,7 @@ import torch
 import torchsph
 from torchsph.config import SPHConfig
 from torchsph.neighbors import find_neighbors
-from torchsph.scenes import make_scene
+from torchsph.scenes import make_scene, taylor_green_velocity
 
 
 def kinetic_energy(state) -> float:
@@ -87,9 +87,7 @@ def taylor_green_errors(scene, state, e0: float) -> tuple[float, float]:
     t, nu, k = state.step * scene.config.dt, scene.config.viscosity, 2 * math.pi
     decay = math.exp(-2 * nu * k * k * t)
     x, v = state.positions.double(), state.velocities.double()
-    mode = torch.stack(
-        [-torch.cos(k * x[:, 0]) * torch.sin(k * x[:, 1]), torch.sin(k * x[:, 0]) * torch.cos(k * x[:, 1])], 1
-    )
+    mode = taylor_green_velocity(x)
     amplitude = float((v * mode).sum() / (mode * mode).sum())
     return kinetic_energy(state) / (e0 * decay * decay), amplitude / decay
 

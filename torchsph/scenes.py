@@ -264,6 +264,17 @@ def stream(
 SCENES.update(pour=pour, stream=stream)
 
 
+def taylor_green_velocity(positions: torch.Tensor, amplitude: float = 1.0, phase=(0.0, 0.0), length: float = 1.0):
+    """2D Taylor–Green velocity ``(N, 2)`` in m/s at ``positions`` ``(N, 2)`` (m):
+    ``u = -U cos(k (x - x0)) sin(k (y - y0))``, ``v = U sin(k (x - x0)) cos(k (y - y0))``,
+    ``k = 2 pi / length``, ``U = amplitude`` (m/s), ``(x0, y0) = phase`` (m). With
+    ``amplitude=1`` it is the vortex's mode shape, onto which a velocity field projects."""
+    k = 2.0 * math.pi / length
+    x = k * (positions[:, 0] - phase[0])
+    y = k * (positions[:, 1] - phase[1])
+    return amplitude * torch.stack([-torch.cos(x) * torch.sin(y), torch.sin(x) * torch.cos(y)], 1)
+
+
 def taylor_green(
     dim: int = 2,
     particles=40,
@@ -350,9 +361,7 @@ def taylor_green(
     config_overrides.setdefault("particle_shifting", 1.0)
     config = SPHConfig(dim=2, spacing=spacing, viscosity=viscosity, periodic=(True, True), **config_overrides)
     x = fluid_block((0.0, 0.0), (int(particles),) * 2, spacing, dtype=torch.float64)
-    k = 2.0 * math.pi / length
-    v = velocity * torch.stack([-torch.cos(k * x[:, 0]) * torch.sin(k * x[:, 1]),
-                                torch.sin(k * x[:, 0]) * torch.cos(k * x[:, 1])], 1)  # fmt: skip
+    v = taylor_green_velocity(x, velocity, length=length)
     mass = prototype_mass(spacing, config.support_radius, 2, config.rest_density, config.density_kernel)
     state = ParticleState.from_positions(x.to(dtype=dtype, device=device), mass, v.to(dtype=dtype, device=device))
     domain = ((0.0, 0.0), (float(length), float(length)))

@@ -33,6 +33,7 @@ import math
 import numpy as np
 import torch
 
+from ..scenes import taylor_green_velocity
 from .spec import DatasetSpec
 
 
@@ -130,14 +131,6 @@ def sample_trajectory(spec: DatasetSpec, split: str, index: int, attempt: int = 
         seed=seed,
         params={"shapes": shapes, "viscosity": viscosity},
     )
-
-
-def taylor_green_velocity(positions: torch.Tensor, amplitude: float, phase, length: float) -> torch.Tensor:
-    """Taylor-Green velocity ``(N, 2)`` (m/s) at ``positions`` ``(N, 2)`` (m), see the module docstring."""
-    k = 2.0 * math.pi / length
-    x = k * (positions[:, 0] - phase[0])
-    y = k * (positions[:, 1] - phase[1])
-    return amplitude * torch.stack([-torch.cos(x) * torch.sin(y), torch.sin(x) * torch.cos(y)], 1)
 
 
 def _taylor_green(spec: DatasetSpec, g: torch.Generator, seed: int) -> TrajectoryInit:
