@@ -105,9 +105,9 @@ def closest_pair(state, length: float = 1.0) -> float:
 def test_taylor_green_with_particle_shifting_stays_uniform_and_accurate_to_0p2_s():
     """The scene's default Fickian shifting (``particle_shifting=1.0``, torchsph.shifting).
 
-    Measured (40 x 40): with shifting, at t = 0.2 s (100 steps) E / E_analytic = 1.037, mode
-    amplitude 0.991 of analytic, closest pair 0.83 dx (the run stays stable to t = 1 s,
-    E / E_analytic 1.078 there; see ``torchsph.scenes.taylor_green``). Without it the
+    Measured (40 x 40): with shifting, at t = 0.2 s (100 steps) E / E_analytic = 1.047, mode
+    amplitude 0.990 of analytic, closest pair 0.84 dx (the run stays stable to t = 1 s,
+    E / E_analytic 1.065 there; see ``torchsph.scenes.taylor_green``). Without it the
     closest pair is 0.51 dx at t = 0.2 s and the run blows up at t = 0.22-0.26 s.
     Tolerances: 8 % on E, 3 % on the amplitude, closest pair > 0.7 dx with and < 0.6 dx
     without shifting (both at 100 steps, before the blow-up, to keep the test short).
@@ -136,7 +136,7 @@ def test_taylor_green_with_particle_shifting_stays_uniform_and_accurate_to_0p2_s
 
 
 def test_particle_shifting_leaves_a_uniform_lattice_and_restores_a_displaced_particle():
-    from torchsph.shifting import scene_max
+    from torchsph.state import scene_max
 
     speed = torch.tensor([1.0, 3.0, 2.0, 5.0, 9.0])
     active = torch.tensor([True, True, True, True, False])
@@ -188,7 +188,7 @@ def test_particle_shifting_is_off_by_default_and_validated():
 
 
 def test_density_reference_is_validated_and_scene_mean_is_per_scene():
-    from torchsph.pcisph import scene_mean
+    from torchsph.state import scene_mean
 
     assert SPHConfig(dim=2, spacing=0.05).density_reference == "rest"
     with pytest.raises(ValueError, match="density_reference"):

@@ -47,6 +47,7 @@ from .context import StepContext
 from .density import SPHDensity
 from .kernels import spiky_gradient
 from .prototype import lattice_offsets
+from .state import scene_mean
 
 
 def lattice_gradient_moment(spacing: float, support_radius: float, dim: int, mass: float, rest_density: float) -> float:
@@ -70,20 +71,6 @@ def pcisph_delta(
     denom = (s * s).sum() + (grad * grad).sum()
     beta = 2.0 * (dt * mass / rest_density) ** 2
     return float(1.0 / (alpha * beta * denom))
-
-
-def scene_mean(values: torch.Tensor, active: torch.Tensor, batch: torch.Tensor | None) -> torch.Tensor:
-    """Mean of ``values`` ``(N,)`` over the active particles of each particle's scene, ``(N,)``
-    (or 0-dim without ``batch``). Free of host synchronisation; scene ids are assumed to be
-    ``< N`` (larger ids share the last slot)."""
-    w = active.to(values.dtype)
-    if batch is None:
-        return (values * w).sum() / w.sum().clamp(min=1.0)
-    n = values.shape[0]
-    ids = batch.clamp(0, max(n - 1, 0))
-    total = values.new_zeros(n).index_add(0, ids, values * w)
-    count = values.new_zeros(n).index_add(0, ids, w)
-    return (total / count.clamp(min=1.0))[ids]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -321,18 +321,20 @@ def taylor_green(
 
     The scene therefore turns on the Fickian particle shifting (``particle_shifting=1.0``,
     :mod:`torchsph.shifting`; pass ``particle_shifting=0.0`` for the plain Lagrangian run).
-    Measured with it (40 x 40, float32, one thread, 0.1 s per step): stable to t = 1 s
-    (500 steps) with E / E_analytic = 1.004 at t = 0.04 s, 1.037 at 0.2 s, 1.046 at 0.3 s,
-    1.049 at 0.6 s, 1.063 at 0.8 s, 1.078 at 1 s, and the Taylor–Green mode amplitude
-    0.991-1.011 of analytic throughout (the energy excess is particle noise, density
-    standard deviation 2.5-4.5 kg/m^2); the closest pair stays at 0.82-0.86 dx after
-    t = 0.14 s and the mean density at 1002 kg/m^2. Caveat: the square lattice rearranges
-    once, around t = 0.1 s (closest pair 0.45 dx, a transient of particle noise:
-    E / E_analytic = 1.39 at t = 0.1 s, 1.09 at 0.14 s); the mode amplitude stays within
+    Measured with it (40 x 40, float32, one thread, about 0.05 s per step;
+    ``python examples/taylor_green.py`` prints the same table): stable to t = 1 s
+    (500 steps) with E / E_analytic = 1.004 at t = 0.04 s, 1.047 at 0.2 s, 1.033 at 0.3 s,
+    1.042 at 0.6 s, 1.054 at 0.8 s, 1.065 at 1 s, and the Taylor–Green mode amplitude
+    0.989-1.005 of analytic throughout (the energy excess is particle noise, density
+    standard deviation 2.4-5.7 kg/m^2); the closest pair stays at 0.80-0.86 dx after
+    t = 0.14 s and the mean density at 1002-1003 kg/m^2. Caveat: the square lattice
+    rearranges once, around t = 0.1 s (closest pair 0.43 dx, a transient of particle noise:
+    E / E_analytic = 1.44 at t = 0.1 s, 1.07 at 0.14 s); the mode amplitude stays within
     1 % through it. Stronger shifting is worse: ``particle_shifting`` 2 or 5 kept a noisy
     arrangement (density standard deviation 25-33 kg/m^2, E / E_analytic 2.2-9 by t = 1 s,
     mode amplitude still 0.92-0.99); 0.25 gave a larger transient (3.2 at t = 0.15 s), then
-    0.97.
+    0.97 (these last figures were measured before the mean density's summation order was
+    changed, which moved the default run's figures by up to 0.05).
 
     Args:
         dim: must be 2 (the scene is 2D; the CLI needs ``--dim 2``).

@@ -53,23 +53,11 @@ from torch import nn
 from .kernels import safe_norm, spiky, spiky_gradient
 from .neighbors import NeighborTable, PeriodicBox
 from .pairs import displacements
+from .state import scene_max
 
 #: Lind et al. (2012) anti-clumping term ``1 + R (W_ij / W(dx))^n``.
 SHIFT_TENSILE_R = 0.2
 SHIFT_TENSILE_N = 4
-
-
-def scene_max(values: torch.Tensor, active: torch.Tensor, batch: torch.Tensor | None) -> torch.Tensor:
-    """Maximum of non-negative ``values`` ``(N,)`` over the active particles of each particle's
-    scene, ``(N,)`` (0-dim without ``batch``); 0 for a scene without active particles. No host
-    synchronisation; scene ids are assumed to be ``< N`` (as :func:`torchsph.pcisph.scene_mean`)."""
-    v = torch.where(active, values, torch.zeros_like(values))
-    if batch is None:
-        return v.amax() if v.numel() else v.new_zeros(())
-    n = values.shape[0]
-    ids = batch.clamp(0, max(n - 1, 0))
-    top = values.new_zeros(n).scatter_reduce(0, ids, v, reduce="amax", include_self=True)
-    return top[ids]
 
 
 class ParticleShifting(nn.Module):

@@ -146,3 +146,35 @@ class BoundaryParticles:
             mass=self.mass.to(device=device, dtype=dtype),
             batch=None if self.batch is None else self.batch.to(device=device),
         )
+
+
+def _scene_slots(values: torch.Tensor, batch: torch.Tensor | None) -> tuple[torch.Tensor, int]:
+    """``(slot (N,), slots)``: each particle's scene id (0 without ``batch``) and the number of
+    slots for per-scene sums. Scene ids are assumed to be ``< N`` (larger ids share the last
+    slot), so no host read of the number of scenes is needed."""
+    n = values.shape[0]
+    if batch is None:
+        return torch.zeros(n, dtype=torch.int64, device=values.device), 1
+    return batch.clamp(0, max(n - 1, 0)), max(n, 1)
+
+
+def scene_mean(values: torch.Tensor, active: torch.Tensor, batch: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``values`` ``(N,)`` over the active particles of each particle's scene: ``(N,)``,
+    or 0-dim without ``batch``. No host synchronisation. Summed in particle order with or
+    without ``batch``, so a scene run alone gives the same bits as in a batch (CPU)."""
+    slot, slots = _scene_slots(values, batch)
+    w = active.to(values.dtype)
+    total = values.new_zeros(slots).index_add(0, slot, values * w)
+    count = values.new_zeros(slots).index_add(0, slot, w)
+    mean = total / count.clamp(min=1.0)
+    return mean[0] if batch is None else mean[slot]
+
+
+def scene_max(values: torch.Tensor, active: torch.Tensor, batch: torch.Tensor | None) -> torch.Tensor:
+    """Maximum of non-negative ``values`` ``(N,)`` over the active particles of each particle's
+    scene: ``(N,)``, or 0-dim without ``batch``; 0 for a scene without active particles. No
+    host synchronisation."""
+    slot, slots = _scene_slots(values, batch)
+    v = torch.where(active, values, torch.zeros_like(values))
+    top = values.new_zeros(slots).scatter_reduce(0, slot, v, reduce="amax", include_self=True)
+    return top[0] if batch is None else top[slot]

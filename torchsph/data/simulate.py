@@ -217,9 +217,7 @@ class BatchRun:
         x = torch.cat([i.positions for i in self.inits]).to(device=dev, dtype=dt)
         v = torch.cat([i.velocities for i in self.inits]).to(device=dev, dtype=dt)
         mass = prototype_mass(cfg.spacing, cfg.support_radius, cfg.dim, cfg.rest_density, cfg.density_kernel)
-        # a periodic box's per-scene means (density reference) sum in index order with a batch index
-        # and pairwise without one: a solo periodic run gets the index too, to equal its batched self
-        batch = member.to(dev) if len(sizes) > 1 or any(periodic_axes(self.spec)) else None
+        batch = member.to(dev) if len(sizes) > 1 else None
         state = ParticleState.from_positions(x, mass, velocities=v, batch=batch)
         ns, members = self.solid.shape[0], len(sizes)
         solid_batch = torch.arange(members).repeat_interleave(ns).to(dev) if batch is not None else None
