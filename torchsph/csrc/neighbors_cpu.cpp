@@ -12,7 +12,7 @@
 // torchsph/_extensions.py), the scan takes 8 candidates at a time with the slice's tail
 // masked off and packs the hits by a permutation, and the row is sorted by rank: neither
 // branches on the data. Without AVX2: SSE2 or scalar compare, and insertion sort.
-// 44,649 points, 2 threads: 17 -> 7 ms (benchmarks/neighbors.py; README).
+// 44,649 points, 2 threads: 26-28 -> 8-10 ms (benchmarks/neighbors.py; README).
 //
 // Parallel loops run on short-lived std::threads, as many as torch.get_num_threads().
 // Not OpenMP: at::parallel_for's OpenMP pragma lives in a header, so it would need
@@ -246,6 +246,14 @@ inline int64_t within_radius(const scalar_t* px, const scalar_t* py, const scala
   return within_radius_scalar<periodic>(px, py, pz, ids, len, p, found, n, dist2);
 }
 
+// The first `capacity` of `n` ascending indices into `row`, then the sentinel.
+template <typename index_t>
+inline void copy_row(const index_t* sorted, int64_t n, int64_t* row, int64_t capacity, int64_t sentinel) {
+  const int64_t k = std::min(n, capacity);
+  for (int64_t a = 0; a < k; ++a) row[a] = sorted[a];
+  std::fill(row + k, row + capacity, sentinel);
+}
+
 // Writes the `n` indices in `found` into `row` (capacity entries) ascending, the first
 // `capacity` of them, then the sentinel. The generic version: insertion sort (the lists
 // are short), in place.
@@ -257,9 +265,7 @@ inline void write_sorted_row(index_t* found, int64_t n, int64_t* row, int64_t ca
     for (; b > 0 && found[b - 1] > v; --b) found[b] = found[b - 1];
     found[b] = v;
   }
-  const int64_t k = std::min(n, capacity);
-  for (int64_t a = 0; a < k; ++a) row[a] = found[a];
-  std::fill(row + k, row + capacity, sentinel);
+  copy_row(found, n, row, capacity, sentinel);
 }
 
 #if defined(__AVX2__)
@@ -340,10 +346,7 @@ template <>
 inline void write_sorted_row<int32_t>(int32_t* found, int64_t n, int64_t* row, int64_t capacity, int64_t sentinel) {
   if (n > 256) {
     std::sort(found, found + n);
-    const int64_t k = std::min(n, capacity);
-    for (int64_t a = 0; a < k; ++a) row[a] = found[a];
-    std::fill(row + k, row + capacity, sentinel);
-    return;
+    return copy_row(found, n, row, capacity, sentinel);
   }
   alignas(32) int32_t rank[256];
   const int64_t n8 = (n + 7) & ~int64_t(7);
