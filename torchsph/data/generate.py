@@ -452,10 +452,7 @@ def check_outputs(out: Path, meta: dict, fmts) -> dict:
     parts = []
     for pos, types in trajs:
         x = pos[:, types == fluid].astype(np.float64)
-        if any(periodic):
-            _, acc = frame_differences(x, bounds[:, 1] - bounds[:, 0], periodic)
-        else:
-            acc = x[2:] - 2 * x[1:-1] + x[:-2]
+        _, acc = frame_differences(x, bounds[:, 1] - bounds[:, 0], periodic)  # as the statistics were taken
         parts.append(acc.reshape(-1, x.shape[-1]))
     a = np.concatenate(parts)
     mean_raw, std_raw = a.mean(0), a.std(0)
