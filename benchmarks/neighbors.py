@@ -19,7 +19,8 @@ import time
 
 import torch
 
-from torchsph.neighbors import SortedCellTable, find_neighbors, query_cell_table
+from torchsph.spatial.hashing import SortedCellTable
+from torchsph.spatial.search import find_neighbors, query_cell_table
 
 
 def block(n: int, device, spacing=0.05) -> torch.Tensor:

@@ -21,7 +21,7 @@ import time
 import torch
 
 import torchsph
-from torchsph.simulator import StageTimer
+from torchsph.simulator.timer import StageTimer
 from torchsph.vorticity import VorticityConfig
 
 

@@ -5,7 +5,7 @@ velocities after ``--rollout`` steps. Starting from a wrong guess, the viscosity
 fitted by gradient descent (Adam on ``log nu``) through the whole rollout: the loss is the
 mean squared velocity difference over the observations' mean square, and its gradient flows through every PCISPH
 step (pressure solve, viscosity, particle shifting) back to the ``nu`` parameter of the
-:class:`~torchsph.forces.Viscosity` block, passed in with ``torch.func.functional_call``.
+:class:`~torchsph.sph.forces.Viscosity` block, passed in with ``torch.func.functional_call``.
 Loss and viscosity are printed and, with ``--tensorboard DIR``, logged for TensorBoard.
 
     python examples/learn_viscosity.py
@@ -20,7 +20,7 @@ import math
 import torch
 from torch.func import functional_call
 
-from torchsph.scenes import taylor_green
+from torchsph.scene.builtin import taylor_green
 
 
 class ViscosityFit:

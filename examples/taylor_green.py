@@ -19,7 +19,7 @@ import math
 from pathlib import Path
 
 from torchsph.errors import SimulationDiverged
-from torchsph.scenes import taylor_green, taylor_green_velocity
+from torchsph.scene.builtin import taylor_green, taylor_green_velocity
 
 
 class TaylorGreen:

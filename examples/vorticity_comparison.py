@@ -12,7 +12,7 @@ It writes into ``--out``:
   the SPH vorticity magnitude, blue low to red high, one colour scale for both;
 * ``energy_enstrophy.png``: kinetic energy and enstrophy over time, both runs;
 * ``comparison.json``: the curves and the enstrophy and kinetic energy at the last frame;
-* ``pcisph/`` and ``multilevel/``: each run's own outputs (:mod:`torchsph.recording`):
+* ``pcisph/`` and ``multilevel/``: each run's own outputs (:mod:`torchsph.io.recording`):
   PLY and npz frames, PNG renders and an animated GIF, surface meshes (``--surface-every``
   frames, marching cubes), TensorBoard events (``tensorboard --logdir OUT``).
 """
@@ -29,9 +29,9 @@ import torch
 from PIL import Image, ImageDraw
 
 import torchsph
-from torchsph.output import frame_fields
-from torchsph.recording import FrameRecorder, RecorderOptions
-from torchsph.render import render_particles
+from torchsph.io.frames import frame_fields
+from torchsph.io.recording import FrameRecorder, RecorderOptions
+from torchsph.io.render import render_particles
 from torchsph.vorticity import VorticityConfig
 
 

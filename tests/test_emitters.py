@@ -5,10 +5,10 @@ import json
 import pytest
 import torch
 
-from torchsph.checkpoint import load_checkpoint
 from torchsph.cli import main
-from torchsph.emitters import NozzleEmitter, SinkBox, nozzle_pattern, preallocate
-from torchsph.scenes import dam_break
+from torchsph.io.checkpoint import load_checkpoint
+from torchsph.scene.builtin import dam_break
+from torchsph.scene.emitters import NozzleEmitter, SinkBox, nozzle_pattern, preallocate
 
 
 def test_nozzle_pattern_is_a_disc_lattice():

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from torchsph import kernels as K
+from torchsph.sph import kernels as K
 
 H = 0.37  # an awkward support radius on purpose
 

@@ -2,16 +2,11 @@
 
 import pytest
 import torch
+from neighbor_oracle import neighbors_brute_force
 
-from torchsph.neighbors import (
-    NeighborSearch,
-    PeriodicBox,
-    SortedCellTable,
-    find_neighbors,
-    neighbors_brute_force,
-    query_cell_table,
-    squared_norm,
-)
+from torchsph.spatial.box import PeriodicBox, squared_norm
+from torchsph.spatial.hashing import SortedCellTable
+from torchsph.spatial.search import NeighborSearch, find_neighbors, query_cell_table
 
 
 def table_lists(table):
@@ -23,6 +18,14 @@ def table_lists(table):
 
 
 BACKENDS = ["torch", "compiled"]
+
+
+def _require_compiled():
+    """Skip unless the compiled kernel of this machine builds (the custom ops run only it)."""
+    from torchsph.ops.backends import backend_for
+
+    if backend_for(torch.device("cpu")) != "compiled":
+        pytest.skip("compiled neighbour kernel not available")
 
 
 @pytest.fixture(params=BACKENDS)
@@ -186,18 +189,18 @@ def test_backends_agree_on_a_dam_break_block(dim):
 
 
 def test_opcheck_on_the_custom_op():
-    from torchsph.ops import neighbors_op
+    from torchsph.ops.neighbors import neighbors_op
 
     g = torch.Generator().manual_seed(9)
     x = torch.rand(60, 3, generator=g)
     b = torch.randint(0, 2, (60,), generator=g)
-    for backend in BACKENDS:
-        torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, None, None, None, None, None, None, backend))
-        torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, b, b, None, None, None, None, backend))
+    _require_compiled()
+    torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, None, None, None, None, None, None))
+    torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, b, b, None, None, None, None))
 
 
 def test_torch_compile_fullgraph_through_the_op():
-    from torchsph.kernels import poly6
+    from torchsph.sph.kernels import poly6
 
     g = torch.Generator().manual_seed(10)
     x = torch.rand(80, 3, generator=g)
@@ -284,7 +287,7 @@ def test_periodic_seam_adversarial(dim, device, backend):
 def test_periodic_pair_within_an_ulp_across_the_seam_is_classified_alike(device, backend):
     # |d| rounds to just below / exactly at h after the minimum-image shift in float32:
     # search, brute force and pair geometry must agree.
-    from torchsph.pairs import displacements
+    from torchsph.spatial.pairs import displacements
 
     h = 0.1
     box = PeriodicBox((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (True, True, True))
@@ -315,24 +318,24 @@ def test_periodic_box_too_small_is_rejected():
 
 
 def test_opcheck_on_the_custom_ops_with_periodic_boxes():
-    from torchsph.ops import neighbors_in_table_op, neighbors_op
+    from torchsph.ops.neighbors import neighbors_in_table_op, neighbors_op
 
     g = torch.Generator().manual_seed(12)
     x = torch.rand(60, 3, generator=g)
     b = torch.randint(0, 2, (60,), generator=g)
     box = PeriodicBox((0.0,) * 3, (1.0,) * 3, (True, False, True))
     plo, plen = box.op_args(0.3, 3)
-    for backend in BACKENDS:
-        torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, b, b, None, None, plo, plen, backend))
-        for batch, tb in ((None, None), (b, b)):
-            t = SortedCellTable.build(x, 0.3, source_batch=tb, box=box)
-            args = (x, t.sorted_keys, t.perm, t.sorted_positions, t.grid, t.radius, 32, 512, batch, None, plen, backend)
-            torch.library.opcheck(neighbors_in_table_op, args)
+    _require_compiled()
+    torch.library.opcheck(neighbors_op, (x, x, 0.3, 32, 512, b, b, None, None, plo, plen))
+    for batch, tb in ((None, None), (b, b)):
+        t = SortedCellTable.build(x, 0.3, source_batch=tb, box=box)
+        args = (x, t.sorted_keys, t.perm, t.sorted_positions, t.grid, t.radius, 32, 512, batch, None, plen)
+        torch.library.opcheck(neighbors_in_table_op, args)
 
 
 def test_torch_compile_fullgraph_with_a_periodic_box():
-    from torchsph.kernels import poly6
-    from torchsph.pairs import squared_distances
+    from torchsph.spatial.pairs import squared_distances
+    from torchsph.sph.kernels import poly6
 
     g = torch.Generator().manual_seed(13)
     x = torch.rand(80, 2, generator=g)
@@ -413,7 +416,7 @@ def test_nonfinite_points_on_a_periodic_axis_overflow(device, backend):
 
 @pytest.mark.parametrize("backend", ["torch", "compiled"])
 def test_all_inactive_points_give_an_empty_table_without_overflow(backend):
-    from torchsph.neighbors import available_backends
+    from torchsph.spatial.search import available_backends
 
     if backend not in available_backends():
         pytest.skip(f"{backend} backend not available")

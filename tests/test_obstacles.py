@@ -6,14 +6,14 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from torchsph.obstacles import (
+from torchsph.scene.builtin import pour
+from torchsph.scene.obstacles import (
     default_obstacle,
     obstacle_boundary,
     rotation_matrix,
     sample_mesh_surface,
     transform_mesh,
 )
-from torchsph.scenes import pour
 
 
 @pytest.mark.parametrize(

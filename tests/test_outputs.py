@@ -9,11 +9,11 @@ import torch
 import trimesh
 from PIL import Image
 
-from torchsph.checkpoint import decode_object, encode_object, load_checkpoint, save_checkpoint
 from torchsph.cli import main
-from torchsph.monitor import ProgressBar, TensorBoardMonitor
-from torchsph.output import PLY_PROPERTIES, write_state_ply
-from torchsph.render import colormap, render_particles
+from torchsph.io.checkpoint import decode_object, encode_object, load_checkpoint, save_checkpoint
+from torchsph.io.frames import PLY_PROPERTIES, write_state_ply
+from torchsph.io.monitor import ProgressBar, TensorBoardMonitor
+from torchsph.io.render import colormap, render_particles
 from torchsph.state import BoundaryParticles, ParticleState
 
 _PLY_TYPES = {"float": "<f4", "double": "<f8", "int": "<i4", "uint": "<u4", "uchar": "u1", "short": "<i2"}
@@ -216,9 +216,9 @@ def test_resume_of_a_different_scene_is_refused(tmp_path, capsys):
 
 
 def test_frame_vorticity_is_the_sph_curl_of_a_rigid_rotation_without_the_method():
-    from torchsph.output import frame_fields
-    from torchsph.pcisph import lattice_gradient_moment
-    from torchsph.scenes import dam_break
+    from torchsph.io.frames import frame_fields
+    from torchsph.scene.builtin import dam_break
+    from torchsph.sph.pcisph import lattice_gradient_moment
 
     scene = dam_break(dim=2, particles=(12, 12), dtype=torch.float64)
     sim = scene.simulator()

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 import torchsph
-from torchsph.config import SPHConfig
-from torchsph.neighbors import find_neighbors
-from torchsph.scenes import make_scene, taylor_green_velocity
+from torchsph.scene.builtin import make_scene, taylor_green_velocity
+from torchsph.simulator.config import SPHConfig
+from torchsph.spatial.search import find_neighbors
 
 
 def kinetic_energy(state) -> float:
@@ -64,7 +64,7 @@ def test_taylor_green_follows_the_analytic_decay_for_0p1_s():
     0.921 vs 0.924 analytic. Tolerances 4 % on E and 1.5 % on the amplitude. With the
     free-surface ``density_reference="rest"`` the run kept 13 % of E(0) (ratio 0.16): the
     mean-density offset of the strained particle lattice became a uniform pressure that
-    braked the flow (see ``torchsph.scenes.taylor_green``). Without particle shifting (the
+    braked the flow (see ``torchsph.scene.builtin.taylor_green``). Without particle shifting (the
     scene's default shifting rearranges the lattice around t = 0.1 s; tested below).
     """
     scene = make_scene("taylor_green", particles=40, particle_shifting=0.0)
@@ -103,11 +103,11 @@ def closest_pair(state, length: float = 1.0) -> float:
 
 
 def test_taylor_green_with_particle_shifting_stays_uniform_and_accurate_to_0p2_s():
-    """The scene's default Fickian shifting (``particle_shifting=1.0``, torchsph.shifting).
+    """The scene's default Fickian shifting (``particle_shifting=1.0``, torchsph.sph.shifting).
 
     Measured (40 x 40): with shifting, at t = 0.2 s (100 steps) E / E_analytic = 1.047, mode
     amplitude 0.990 of analytic, closest pair 0.84 dx (the run stays stable to t = 1 s,
-    E / E_analytic 1.065 there; see ``torchsph.scenes.taylor_green``). Without it the
+    E / E_analytic 1.065 there; see ``torchsph.scene.builtin.taylor_green``). Without it the
     closest pair is 0.51 dx at t = 0.2 s and the run blows up at t = 0.22-0.26 s.
     Tolerances: 8 % on E, 3 % on the amplitude, closest pair > 0.7 dx with and < 0.6 dx
     without shifting (both at 100 steps, before the blow-up, to keep the test short).

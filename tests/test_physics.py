@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import torchsph
-from torchsph.scenes import hydrostatic_column
+from torchsph.scene.builtin import hydrostatic_column
 
 
 def test_hydrostatic_column_pressure_and_density():

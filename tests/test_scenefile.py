@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from torchsph.cli import main
-from torchsph.emitters import NozzleEmitter, SinkBox
-from torchsph.scenefile import Domain, FluidBlock, SceneSpec, load_scene_file, read_splishsplash_json, tomllib
+from torchsph.scene.emitters import NozzleEmitter, SinkBox
+from torchsph.scene.file import Domain, FluidBlock, SceneSpec, load_scene_file, read_splishsplash_json, tomllib
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
 

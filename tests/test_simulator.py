@@ -6,7 +6,7 @@ from torch.func import functional_call
 from torch.utils._python_dispatch import TorchDispatchMode
 
 import torchsph
-from torchsph.scenes import hydrostatic_column
+from torchsph.scene.builtin import hydrostatic_column
 
 
 def jittered_scene(dtype=torch.float64, seed=0):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from torchsph.surface import surface_mesh, write_surface
+from torchsph.io.surface import surface_mesh, write_surface
 
 
 def _ball(radius, spacing, centre=(1.0, 2.0, 3.0)):

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from torchsph.scenes import dam_break, fluid_block
+from torchsph.scene.builtin import dam_break, fluid_block
 from torchsph.state import ParticleState
 from torchsph.vorticity import MultiLevelVorticity, VorticityConfig, particle_vorticity
 from torchsph.vorticity.confinement import confinement_acceleration, cross_with_vorticity, safe_normalize
@@ -236,7 +236,7 @@ def test_periodic_curl_is_central_across_the_seam():
 def test_periodic_taylor_green_particles_give_grid_vorticity_at_the_seam():
     """P2G of a Taylor-Green lattice onto a periodic level, then the curl: within 3 % of the
     analytic vorticity in every cell, seams included (open grids: clamped stencils, 8.6 %)."""
-    from torchsph.scenes import taylor_green
+    from torchsph.scene.builtin import taylor_green
 
     sc = taylor_green(particles=64, dtype=torch.float64)
     st = sc.state
@@ -252,7 +252,7 @@ def test_periodic_taylor_green_particles_give_grid_vorticity_at_the_seam():
 
 
 def test_vorticity_runs_in_a_periodic_simulation():
-    from torchsph.scenes import taylor_green
+    from torchsph.scene.builtin import taylor_green
 
     sc = taylor_green(particles=24, vorticity=VorticityConfig(levels=2))
     sim = sc.simulator()
@@ -360,9 +360,8 @@ class _Ctx:
 
 
 def _ctx_for(state, h=0.1):
-    from torchsph.context import StepContext
-    from torchsph.neighbors import find_neighbors
-    from torchsph.pairs import pair_geometry
+    from torchsph.spatial.search import find_neighbors
+    from torchsph.sph.context import StepContext, pair_geometry
 
     x = state.positions
     table = find_neighbors(x, x, h, capacity=64, candidate_capacity=512)
@@ -504,8 +503,7 @@ def test_gradcheck_of_the_vorticity_force(dim, form, step):
     state, _ = sim(state)  # give both levels a previous sample
     state, _ = sim(state.replace(step=0))
     state = state.replace(step=step)
-    from torchsph.context import StepContext
-    from torchsph.pairs import pair_geometry
+    from torchsph.sph.context import StepContext, pair_geometry
 
     fluid, _ = sim._tables(state)
     block = sim.vorticity

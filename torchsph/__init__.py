@@ -1,17 +1,21 @@
 """torchsph: PCISPH fluids in PyTorch with the multi-level vorticity method.
 
 Core objects: :class:`ParticleState`, :class:`SPHConfig`, :class:`Simulator`,
-:func:`find_neighbors`, and the built-in scenes in :mod:`torchsph.scenes`.
+:func:`find_neighbors`, and the built-in scenes in :mod:`torchsph.scene`. The layers, from
+the bottom: ``state``/``errors``, ``ops``, ``spatial``, ``sph``, ``vorticity``,
+``simulator``, ``scene``, ``io``, ``run``, ``data``, ``learn``, ``cli`` (README,
+"Architecture").
 """
 
-from .config import SPHConfig
+from . import _compat
 from .errors import NeighborOverflow, SimulationDiverged
-from .neighbors import NeighborTable, find_neighbors
-from .scenes import Scene, dam_break, make_scene
-from .simulator import Simulator, StepDiagnostics
+from .scene import Scene, dam_break, make_scene
+from .simulator import Simulator, SPHConfig, StepDiagnostics
+from .spatial import NeighborTable, find_neighbors
 from .state import BoundaryParticles, ParticleState, ParticleType
+from .version import __version__
 
-__version__ = "0.1.0"
+_compat.install()
 
 __all__ = [
     "BoundaryParticles",

@@ -6,7 +6,7 @@ the index and the retry attempt) and a private ``torch.Generator``, so it can be
 on any rank, in any order.
 
 Fluid particles lie on the global lattice ``(i + 1/2) * spacing`` of the box ``[0, size]``
-(which continues into the wall lattice, see :func:`torchsph.boundary.box_wall_points`).
+(which continues into the wall lattice, see :func:`torchsph.sph.boundary.box_wall_points`).
 Families:
 
 * ``drops``: ``fluid.count`` blocks or balls (``fluid.shapes``) of random size
@@ -14,7 +14,7 @@ Families:
   each with a random uniform velocity (``fluid.velocity``). Overlapping shapes merge;
   a lattice site covered twice keeps the first shape's velocity.
 * ``dam_break``: one block of random size in the corner at the origin.
-* ``taylor_green``: the 2D Taylor-Green vortex of :func:`torchsph.scenes.taylor_green` in
+* ``taylor_green``: the 2D Taylor-Green vortex of :func:`torchsph.scene.builtin.taylor_green` in
   the doubly periodic square box of side ``L``: the full lattice, with
   ``u = -U cos(k (x - x0)) sin(k (y - y0))``, ``v = U sin(k (x - x0)) cos(k (y - y0))``,
   ``k = 2 pi / L``; the amplitude ``U`` is drawn from ``fluid.velocity``, the phase shift
@@ -33,7 +33,7 @@ import math
 import numpy as np
 import torch
 
-from ..scenes import taylor_green_velocity
+from ..scene.builtin import taylor_green_velocity
 from .spec import DatasetSpec
 
 

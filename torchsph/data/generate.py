@@ -37,15 +37,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .. import __version__
 from ..errors import SimulationDiverged
+from ..ops.backends import h5py_available
 from ..state import ParticleType
+from ..version import __version__
 from . import formats
 from .families import sample_trajectory
 from .io import sha256_file, write_json_atomic, write_npz
 from .report import Progress, write_tensorboard
 from .simulate import BatchRun, output_bounds, solver_config
-from .spec import DatasetSpec, load_spec, periodic_axes
+from .spec import DatasetSpec, periodic_axes
 from .stats import RunningStats, frame_differences, merge_all, metadata_stats, trajectory_stats
 
 CRASH_ENV = "TORCHSPH_GENERATE_CRASH"
@@ -291,13 +292,11 @@ def generate(
 def _check_writers(spec: DatasetSpec) -> None:
     """Fail before simulating when a requested format's library is missing."""
     if "lagrangebench" in spec["output"]["formats"]:
-        try:
-            import h5py  # noqa: F401
-        except ImportError:
+        if not h5py_available():
             raise ValueError(
                 "output.formats includes 'lagrangebench', which needs h5py (pip install h5py); "
                 "or set output.formats = ['gns']"
-            ) from None
+            )
 
 
 def _together(dist: _Dist, fn) -> None:
@@ -473,7 +472,7 @@ def check_outputs(out: Path, meta: dict, fmts) -> dict:
 
 def _max_neighbors(frames: np.ndarray, radius: float) -> int:
     """Largest neighbour count (self excluded) within ``radius`` over ``frames`` ``(F, N, dim)``."""
-    from ..neighbors import find_neighbors
+    from ..spatial.search import find_neighbors
 
     most, capacity = 0, 2 * GNS_NEIGHBOR_CAP
     for x in frames:
@@ -485,34 +484,3 @@ def _max_neighbors(frames: np.ndarray, radius: float) -> int:
             capacity *= 2
         most = max(most, int(table.count.max()) - 1)
     return most
-
-
-# --------------------------------------------------------------------------- command line
-def cmd_generate(args) -> int:
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError("--device cuda requested but torch.cuda.is_available() is False")
-    spec = load_spec(args.spec, small=args.small)
-    summary = generate(spec, args.out, device=args.device, quiet=args.quiet, tensorboard=not args.no_tensorboard)
-    if summary is not None and not args.quiet:
-        print(
-            f"wrote {', '.join(summary['files'])} to {args.out} "
-            f"({sum(summary['trajectories'].values())} trajectories, {summary['retries_total']} retries, "
-            f"{summary['wall_time_s']:.1f} s)"
-        )
-    return 0
-
-
-def register(subparsers) -> None:
-    """Add the ``generate`` command to the ``torchsph`` command line."""
-    p = subparsers.add_parser("generate", help="generate a learned-simulator dataset from a TOML spec")
-    p.add_argument("spec", help="dataset spec (TOML), e.g. datasets/water_drop_2d.toml")
-    p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
-    p.add_argument("--small", action="store_true", help="apply the spec's [small] table (a quick run)")
-    p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads per process (torch.set_num_threads)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or final line")
-    p.add_argument("--no-tensorboard", action="store_true", help="skip the TensorBoard summary")
-    p.set_defaults(fn=cmd_generate)
-

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 class Progress:
-    """Progress over trajectories and frames on stderr, drawn by :class:`torchsph.monitor.ProgressBar`.
+    """Progress over trajectories and frames on stderr, drawn by :class:`torchsph.io.monitor.ProgressBar`.
 
     The bar counts trajectory-steps (one solver step of one trajectory; a batch of ``B``
     advances ``B`` per step), so its rate and ETA hold across batch sizes; the text names
@@ -15,7 +15,7 @@ class Progress:
     """
 
     def __init__(self, total_trajectories: int, frames: int, write_every: int, quiet: bool = False, stream=None):
-        from ..monitor import ProgressBar
+        from ..io.monitor import ProgressBar
 
         self.total = total_trajectories
         self.frames = frames

@@ -11,7 +11,7 @@ depend on which other members share its batch in the fixed-iteration PCISPH mode
 Periodic families (``taylor_green``, see :func:`~torchsph.data.spec.periodic_axes`) run in
 the closed periodic box ``[0, size]`` (the domain and the metadata ``bounds``) without
 walls or gravity, with ``density_reference="mean"`` and ``solver.particle_shifting``, as
-:func:`torchsph.scenes.taylor_green` (per scene: the mean density and the shifting's
+:func:`torchsph.scene.builtin.taylor_green` (per scene: the mean density and the shifting's
 ``|u|max`` are taken per batch member).
 """
 
@@ -25,13 +25,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..boundary import boundary_particles, box_wall_points, layers_to_fill_support
-from ..config import SPHConfig
 from ..errors import SimulationDiverged
-from ..forces import Viscosity
-from ..neighbors import NeighborSearch
-from ..prototype import prototype_mass
-from ..simulator import Simulator
+from ..simulator.config import SPHConfig
+from ..simulator.simulator import Simulator
+from ..spatial.search import NeighborSearch
+from ..sph.boundary import boundary_particles, box_wall_points, layers_to_fill_support
+from ..sph.forces import Viscosity
+from ..sph.prototype import prototype_mass
 from ..state import BoundaryParticles, ParticleState, ParticleType
 from .families import TrajectoryInit
 from .spec import DatasetSpec, obstacle_mesh_path, periodic_axes
@@ -122,7 +122,7 @@ def obstacle_particles(spec: DatasetSpec, config: SPHConfig) -> BoundaryParticle
     if ob is None:
         return None
     if spec.hash not in _OBSTACLES:
-        from ..obstacles import default_obstacle, fit_mesh, obstacle_boundary
+        from ..scene.obstacles import default_obstacle, fit_mesh, obstacle_boundary
 
         mesh = fit_mesh(obstacle_mesh_path(spec) or default_obstacle(), ob["size"], ob["centre"])
         _OBSTACLES[spec.hash] = obstacle_boundary(

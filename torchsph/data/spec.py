@@ -27,7 +27,7 @@ single number)::
                   taylor_green: only velocity = the amplitude U (one range, default 1.0 m/s),
                   the fluid fills the box
     [output]      formats = ["gns", "lagrangebench"], connectivity_radius
-    [obstacle]    optional, 3D: mesh = "default" (torchsph.obstacles.default_obstacle) or a mesh
+    [obstacle]    optional, 3D: mesh = "default" (torchsph.scene.obstacles.default_obstacle) or a mesh
                   file relative to the spec, size (largest extent), centre; the fluid region
                   must keep one spacing clear of its bounding box
     [small]       the same tables, overriding the above for a quick run (``--small``)
@@ -43,7 +43,7 @@ import math
 import os
 from pathlib import Path
 
-from ..config import MAX_PARTICLE_SHIFTING
+from ..simulator.config import MAX_PARTICLE_SHIFTING
 
 try:
     import tomllib

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import torch
 
-from ..context import StepContext
-from ..kernels import safe_norm
+from ..spatial.pairs import safe_norm
+from ..sph.context import StepContext
 
 
 def safe_normalize(v: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from ..context import StepContext
+from ..sph.context import StepContext
 from .confinement import cross_with_vorticity
 
 #: A particle's gradient correction is used only where ``det(M)`` exceeds this; elsewhere
@@ -25,7 +25,7 @@ def sph_velocity_gradient(ctx: StepContext, corrected: bool = False) -> torch.Te
     fluid neighbours). For a linear field it reads ``M_i J`` with the moment
     ``M_i = sum_j V_j grad_i W_ij (x) (x_j - x_i)``, which is ``c I`` inside a lattice
     (``c`` = 0.81 in 2D at h = 2.5 spacings, 0.77 in 3D at h = 2:
-    :func:`torchsph.pcisph.lattice_gradient_moment`) and smaller at free surfaces.
+    :func:`torchsph.sph.pcisph.lattice_gradient_moment`) and smaller at free surfaces.
     ``corrected=True`` returns ``M_i^{-1} G_i`` (the kernel-gradient correction of Bonet &
     Lok 1999), exact for linear fields wherever ``det(M_i)`` exceeds
     :data:`MIN_CORRECTION_DETERMINANT`, and ``G_i`` elsewhere; the default ``False`` returns

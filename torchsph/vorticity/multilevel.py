@@ -23,7 +23,7 @@ import math
 import torch
 from torch import nn
 
-from ..context import StepContext
+from ..sph.context import StepContext
 from .config import VorticityConfig
 from .confinement import confinement_acceleration
 from .curl import grid_curl

@@ -19,17 +19,11 @@ velocities (and, for ``"trilinear"``, the positions).
 
 from __future__ import annotations
 
-import importlib.util
-
 import torch
 from torch import nn
 
+from ..ops.backends import torch_scatter_available
 from .grid import GridLevel
-
-
-def torch_scatter_available() -> bool:
-    """True when the optional ``torch_scatter`` package can be imported."""
-    return importlib.util.find_spec("torch_scatter") is not None
 
 
 def resolve_scatter(backend: str) -> str:

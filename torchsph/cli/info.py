@@ -1,0 +1,56 @@
+"""``torchsph info``: versions, devices and backends."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+
+import torch
+
+from ..ops.backends import BACKEND_ENV, ISA_ENV, backend_for, cpu_isa, torch_scatter_available
+from ..spatial.search import available_backends
+from ..version import __version__
+
+#: What has actually been run on a GPU. Update only after a real run (README, CHANGELOG).
+CUDA_VERIFIED = False
+
+
+def environment_info() -> dict:
+    """A JSON-serialisable description of this installation."""
+    devices = ["cpu"] + [f"cuda:{i} ({torch.cuda.get_device_name(i)})" for i in range(torch.cuda.device_count())]
+    scatter = "available" if torch_scatter_available() else "not installed (native torch path)"
+    return {
+        "torchsph": __version__,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_cuda": torch.version.cuda,
+        "cuda_available": torch.cuda.is_available(),
+        "devices": devices,
+        "threads": torch.get_num_threads(),
+        "neighbor_backends": {
+            "available": available_backends(),
+            "cpu": backend_for(torch.device("cpu")),
+            "cuda": backend_for(torch.device("cuda")) if torch.cuda.is_available() else "no CUDA device",
+            "cpu_instruction_set": cpu_isa(),
+            "forced_by_env": os.environ.get(BACKEND_ENV),
+            "cpu_isa_forced_by_env": os.environ.get(ISA_ENV),
+        },
+        "cuda_status": "verified on a GPU"
+        if CUDA_VERIFIED
+        else "unverified: the CUDA kernel and CUDA paths have never run on a GPU (the kernel is compile-checked)",
+        "torch_scatter": scatter,
+    }
+
+
+def cmd_info(args) -> int:
+    info = environment_info()
+    print(json.dumps(info, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in info.items()))
+    return 0
+
+
+def register(sub) -> None:
+    """Add the ``info`` command."""
+    p = sub.add_parser("info", help="versions, devices and backends")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(fn=cmd_info)

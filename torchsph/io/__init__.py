@@ -1,0 +1,1 @@
+"""Outputs: particle frames (PLY, ``.npz``), renders, surfaces, TensorBoard, checkpoints."""

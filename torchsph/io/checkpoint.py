@@ -1,0 +1,133 @@
+"""Checkpoints: everything needed to continue a run exactly, saved atomically.
+
+A checkpoint is a ``torch.save`` file of plain containers, tensors and numbers only, so
+it loads with ``torch.load(path, weights_only=True)`` (no pickled classes):
+
+* ``state``: the :class:`ParticleState` tensors and its host ``step`` counter,
+* ``vorticity``: the carried vorticity state (a dataclass with tensor fields, or
+  nested dataclasses/lists/dicts of them), encoded by :func:`encode_object`,
+* ``capacities``: the simulator's neighbour-table (and vorticity eigen-solve) capacities,
+  so a resumed run starts with the tables the interrupted one had,
+* ``extra``: caller data (the CLI stores the summary history and running totals).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import os
+from pathlib import Path
+
+import torch
+
+from ..state import ParticleState
+
+FORMAT_VERSION = 1
+_STATE_TENSORS = ("positions", "velocities", "masses", "particle_type", "active", "batch")
+
+
+def encode_object(obj):
+    """Encode dataclasses (by module and name, ``torchsph`` classes only) into plain dicts, recursively."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        cls = type(obj)
+        if not cls.__module__.startswith("torchsph"):
+            raise TypeError(f"only torchsph dataclasses can be checkpointed, got {cls.__module__}.{cls.__qualname__}")
+        fields = {f.name: encode_object(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
+        return {"__dataclass__": f"{cls.__module__}:{cls.__qualname__}", "fields": fields}
+    if isinstance(obj, dict):
+        return {k: encode_object(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(encode_object(v) for v in obj)
+    if obj is None or isinstance(obj, torch.Tensor | bool | int | float | str):
+        return obj
+    raise TypeError(f"cannot checkpoint a value of type {type(obj).__name__}")
+
+
+def decode_object(data):
+    """Inverse of :func:`encode_object`."""
+    if isinstance(data, dict) and "__dataclass__" in data:
+        module, _, name = data["__dataclass__"].partition(":")
+        if not module.startswith("torchsph"):
+            raise ValueError(f"checkpoint names a class outside torchsph: {data['__dataclass__']!r}")
+        cls = importlib.import_module(module)
+        for part in name.split("."):
+            cls = getattr(cls, part)
+        return cls(**{k: decode_object(v) for k, v in data["fields"].items()})
+    if isinstance(data, dict):
+        return {k: decode_object(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return type(data)(decode_object(v) for v in data)
+    return data
+
+
+def save_checkpoint(path, state: ParticleState, sim=None, extra: dict | None = None) -> Path:
+    """Write a checkpoint of ``state`` (and ``sim``'s table capacities) to ``path`` atomically.
+
+    The data goes to ``path.tmp`` first and is renamed over ``path``, so an interrupted
+    write leaves the previous checkpoint intact.
+    """
+    path = Path(path)
+    data = {
+        "format_version": FORMAT_VERSION,
+        "state": {name: getattr(state, name) for name in _STATE_TENSORS} | {"step": int(state.step)},
+        "vorticity": encode_object(state.vorticity),
+        "capacities": None if sim is None else capacities(sim),
+        "extra": encode_object(extra or {}),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path, device=None, sim=None) -> tuple[ParticleState, dict]:
+    """Load a checkpoint written by :func:`save_checkpoint`; returns ``(state, extra)``.
+
+    ``sim``: when given, its neighbour-table capacities are grown to the saved ones.
+    Raises ``FileNotFoundError`` / ``ValueError`` naming ``path`` when it is missing or not a checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        data = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:  # unpickling errors come in many types
+        raise ValueError(f"{path} is not a readable torchsph checkpoint: {exc}") from exc
+    if not isinstance(data, dict) or data.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path} is not a torchsph checkpoint of format version {FORMAT_VERSION}")
+    vort = decode_object(data["vorticity"])
+    if vort is not None and device is not None and hasattr(vort, "to"):
+        vort = vort.to(device=device)
+    state = ParticleState(**data["state"], vorticity=vort)
+    if sim is not None and data["capacities"] is not None:
+        restore_capacities(sim, data["capacities"])
+    return state, decode_object(data["extra"])
+
+
+def capacities(sim) -> dict:
+    """The neighbour-table capacities of a :class:`~torchsph.Simulator` (and its vorticity levels' eigen-solve ones)."""
+    caps: dict = {
+        f"{kind}_{attr}": int(getattr(getattr(sim, f"{kind}_search"), attr))
+        for kind in ("fluid", "boundary")
+        for attr in ("capacity", "candidate_capacity")
+    }
+    vorticity = getattr(sim, "vorticity", None)
+    if vorticity is not None and hasattr(vorticity, "capacities"):
+        caps["vorticity_levels"] = [-1 if c is None else int(c) for c in vorticity.capacities]
+    return caps
+
+
+def restore_capacities(sim, caps: dict) -> None:
+    """Grow ``sim``'s capacities to ``caps`` (never shrinks them)."""
+    for key, value in caps.items():
+        if key == "vorticity_levels":
+            vorticity = getattr(sim, "vorticity", None)
+            if vorticity is not None and hasattr(vorticity, "capacities"):
+                for k, saved in enumerate(value[: len(vorticity.capacities)]):
+                    current = vorticity.capacities[k]
+                    if saved >= 0 and (current is None or current < saved):
+                        vorticity.capacities[k] = saved
+            continue
+        kind, attr = key.split("_", 1)
+        search = getattr(sim, f"{kind}_search")
+        setattr(search, attr, max(int(getattr(search, attr)), int(value)))

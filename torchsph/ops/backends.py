@@ -1,0 +1,144 @@
+"""The one place that decides what runs: compiled kernel or pure torch, the CPU instruction
+set, and which optional dependencies are present.
+
+Every layer asks here (never by importing an optional package itself):
+
+* :func:`resolve_backend` / :func:`backend_for`: ``"compiled"`` or ``"torch"`` for a device;
+* :func:`cpu_extension` / :func:`cuda_extension`: the built extension module, or ``None``;
+* :func:`torch_scatter_available`, :func:`h5py_available`: optional packages.
+
+Environment:
+    TORCHSPH_NEIGHBOR_BACKEND: ``auto`` (default: compiled where it builds, else torch),
+        ``torch`` (never compile) or ``compiled`` (fail loudly when it cannot be built).
+    TORCHSPH_CPU_ISA: instruction set of the CPU kernels: ``auto`` (default: ``avx2`` where
+        torch reports an AVX2 or AVX-512 CPU, else ``baseline``), ``avx2`` or ``baseline``
+        (the compiler's default target: SSE2 on x86-64). Each gets its own cached build.
+    TORCHSPH_CACHE_DIR: build cache root, see :mod:`torchsph.ops.build`.
+
+When a build fails in ``auto`` mode, one warning names the reason and the pure-torch path
+runs; in ``compiled`` mode the failure is raised.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import platform
+import warnings
+
+import torch
+
+from . import build
+
+BACKEND_ENV = "TORCHSPH_NEIGHBOR_BACKEND"
+#: What a caller may ask for (and what ``TORCHSPH_NEIGHBOR_BACKEND`` may say).
+BACKEND_CHOICES = ("auto", "torch", "compiled")
+ISA_ENV = "TORCHSPH_CPU_ISA"
+ISA_CHOICES = ("auto",) + tuple(build.ISA_FLAGS)
+ISA_FLAGS = build.ISA_FLAGS
+
+_cache: dict[str, object] = {}
+_warned: set[str] = set()
+
+
+def requested_backend() -> str:
+    """``TORCHSPH_NEIGHBOR_BACKEND``, validated (default ``"auto"``)."""
+    value = os.environ.get(BACKEND_ENV, "auto").strip().lower() or "auto"
+    if value not in BACKEND_CHOICES:
+        raise ValueError(f"{BACKEND_ENV} must be one of {BACKEND_CHOICES}, got {value!r}")
+    return value
+
+
+def cpu_isa() -> str:
+    """Instruction set the CPU kernels are built for: ``"avx2"`` or ``"baseline"``."""
+    value = os.environ.get(ISA_ENV, "auto").strip().lower() or "auto"
+    if value not in ISA_CHOICES:
+        raise ValueError(f"{ISA_ENV} must be one of {ISA_CHOICES}, got {value!r}")
+    if value != "auto":
+        return value
+    x86 = platform.machine().lower() in ("x86_64", "amd64")
+    return "avx2" if x86 and torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512") else "baseline"
+
+
+def _get(kind: str, loader):
+    if kind in _cache:
+        return _cache[kind]
+    mode = requested_backend()
+    module = None
+    if mode != "torch":
+        try:
+            module = loader()
+        except Exception as exc:  # compiler missing, build error, ...
+            if mode == "compiled":
+                raise RuntimeError(f"the compiled {kind} kernels could not be built: {exc}") from exc
+            if kind not in _warned:
+                _warned.add(kind)
+                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                warnings.warn(
+                    f"torchsph: compiled {kind} kernels unavailable ({first}); using the pure-torch "
+                    f"implementation. Set {BACKEND_ENV}=torch to silence this.",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+    _cache[kind] = module
+    return module
+
+
+def cpu_extension(isa: str | None = None):
+    """The compiled CPU module for ``isa`` (default :func:`cpu_isa`), or ``None`` (pure torch)."""
+    isa = cpu_isa() if isa is None else isa
+    if isa not in ISA_FLAGS:
+        raise ValueError(f"isa must be one of {tuple(ISA_FLAGS)}, got {isa!r}")
+    return _get(f"cpu_{isa}", lambda: build.load_cpu(isa))
+
+
+def cuda_extension():
+    """The compiled CUDA module, or ``None`` (no CUDA, or it could not be built)."""
+    if not torch.cuda.is_available():
+        return None
+    return _get("cuda", build.load_cuda)
+
+
+def extension_for(device: torch.device):
+    """The compiled module for ``device``'s type, or ``None``."""
+    device = torch.device(device)
+    if device.type == "cpu":
+        return cpu_extension()
+    return cuda_extension() if device.type == "cuda" else None
+
+
+def backend_for(device: torch.device) -> str:
+    """Name of the backend that runs on ``device`` (builds the extension if needed)."""
+    if requested_backend() == "torch":
+        return "torch"
+    return "compiled" if extension_for(torch.device(device)) is not None else "torch"
+
+
+def resolve_backend(backend: str, device: torch.device) -> str:
+    """``backend`` (one of :data:`BACKEND_CHOICES`) as what runs on ``device``.
+
+    ``"auto"`` becomes ``"compiled"`` where it builds, else ``"torch"``; the environment
+    variable ``TORCHSPH_NEIGHBOR_BACKEND=torch`` forces pure torch everywhere.
+    """
+    if backend not in BACKEND_CHOICES:
+        raise ValueError(f"backend must be one of {list(BACKEND_CHOICES)}, got {backend!r}")
+    if requested_backend() == "torch":
+        return "torch"
+    if backend == "auto":
+        return backend_for(torch.device(device))
+    return backend
+
+
+def available_backends() -> list[str]:
+    """The backend names a caller may pass."""
+    return list(BACKEND_CHOICES)
+
+
+def torch_scatter_available() -> bool:
+    """True when the optional ``torch_scatter`` package can be imported."""
+    return importlib.util.find_spec("torch_scatter") is not None
+
+
+def h5py_available() -> bool:
+    """True when ``h5py`` (LagrangeBench ``.h5`` datasets) can be imported."""
+    return importlib.util.find_spec("h5py") is not None

@@ -1,0 +1,165 @@
+"""Solver configuration with validated, documented defaults (SI units)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from ..errors import check_positive
+from ..sph.kernels import density_kernel
+from ..sph.prototype import lattice_neighbor_count
+
+#: Default ratio support_radius / spacing per dimension. 2.0 in 3D (33 lattice neighbours,
+#: the common "4 particle radii"); 2.5 in 2D, since 2.0 would leave only 9.
+DEFAULT_SUPPORT_RATIO = {2: 2.5, 3: 2.0}
+
+#: Values of :attr:`SPHConfig.density_reference`.
+DENSITY_REFERENCES = ("rest", "mean")
+
+#: Fewer lattice neighbours than this (self included) is rejected: SPH sums get too noisy.
+MIN_LATTICE_NEIGHBORS = 10
+
+#: Upper bound of :attr:`SPHConfig.particle_shifting` (a shift coefficient far above the
+#: measured useful range, ~1-10, is a typo rather than a choice).
+MAX_PARTICLE_SHIFTING = 100.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SPHConfig:
+    """Parameters of the PCISPH solver.
+
+    Attributes:
+        dim: 2 or 3.
+        spacing: initial particle spacing in m (> 0).
+        support_radius: kernel support ``h`` in m; ``None`` gives
+            ``DEFAULT_SUPPORT_RATIO[dim] * spacing``.
+        rest_density: ``rho0`` in kg/m^3 (kg/m^2 in 2D).
+        viscosity: kinematic viscosity ``nu`` in m^2/s used with the viscosity-kernel
+            Laplacian, ``a_i = nu sum_j (m_j / rho_j) (v_j - v_i) lap W_ij``
+            (Müller et al. 2003 with ``mu = rho nu``).
+        gravity: acceleration vector in m/s^2 (length ``dim``; y is up).
+        dt: time step in s (paper: 0.002).
+        pressure_iterations: fixed PCISPH iterations (paper: 3); the minimum in tolerance mode.
+        pressure_tolerance: ``None`` for the fixed mode; a float ``eta`` selects the
+            tolerance mode: iterate until the mean density error is below ``eta``
+            (e.g. 0.01 = 1 %), at least ``pressure_iterations``, at most
+            ``max_pressure_iterations``. This mode reads the error on the host every
+            ``convergence_check_every`` iterations (one synchronisation each).
+        max_pressure_iterations: iteration cap of the tolerance mode.
+        convergence_check_every: iterations between convergence checks.
+        divergence_density_error: a maximum density error above this (fraction of rho0)
+            is reported as divergence.
+        neighbor_backend: ``"auto"`` (compiled kernel where it builds, else pure torch),
+            ``"torch"`` or ``"compiled"``; see :mod:`torchsph.ops`.
+        density_kernel: ``"spiky"`` (default) or ``"poly6"`` (the paper's literal choice);
+            see :data:`torchsph.sph.kernels.DENSITY_KERNELS` for the measured reason.
+        pressure_gradient_correction: scale the pressure acceleration by the inverse of
+            the prototype lattice's gradient moment (:mod:`torchsph.sph.pcisph`), so that
+            pressures come out physical; ``False`` gives the uncorrected SPH gradient.
+        density_reference: what the PCISPH density error is measured against.
+            ``"rest"`` (default): ``rho* - rho0``, pressures clamped at >= 0 (free
+            surfaces). ``"mean"``: ``rho* - mean(rho*)`` over the active particles of each
+            scene, pressures signed with zero mean; for closed, fully periodic boxes, where
+            the fluid's volume is fixed and only density *fluctuations* can be corrected.
+            There the SPH density sum of a particle arrangement that a divergence-free
+            flow has strained rises above ``rho0`` without any compression (a lattice
+            strained to ``0.8 dx x 1.25 dx``: +1.5 %), and the ``"rest"`` mode turns that
+            into a uniform pressure (17 kPa after 0.1 s in the 40 x 40 Taylor–Green vortex)
+            whose discrete gradient brakes the flow; see
+            :func:`torchsph.scene.builtin.taylor_green`. Not for free-surface or gravity scenes.
+        vorticity: a :class:`torchsph.vorticity.VorticityConfig` to add the multi-level
+            vorticity confinement, or ``None`` (plain PCISPH).
+        periodic: ``None`` (no periodic axis) or ``dim`` booleans: the axes on which the
+            simulator's ``domain`` box wraps around (minimum-image neighbours and forces,
+            positions wrapped back into the box; each such axis must be at least
+            ``3 * support_radius`` long, see :class:`torchsph.spatial.PeriodicBox`).
+        particle_shifting: dimensionless coefficient ``A`` of the Fickian particle shift
+            applied after each position update (:mod:`torchsph.sph.shifting`, Lind et al. 2012
+            with Skillen et al. 2013's ``D = A h |u|max dt``, so each particle moves by
+            ``-A h |u|max dt grad C`` in m per step), in ``[0, 100]``; ``0.0`` (default)
+            is off. Only for fully periodic boxes (``ValueError`` otherwise): the shift has
+            no free-surface or wall treatment. :func:`torchsph.scene.builtin.taylor_green` turns it on.
+    """
+
+    dim: int = 3
+    spacing: float = 0.05
+    support_radius: float | None = None
+    rest_density: float = 1000.0
+    viscosity: float = 0.01
+    gravity: tuple[float, ...] | None = None
+    dt: float = 0.002
+    pressure_iterations: int = 3
+    pressure_tolerance: float | None = None
+    max_pressure_iterations: int = 50
+    convergence_check_every: int = 1
+    divergence_density_error: float = 0.5
+    neighbor_backend: str = "auto"
+    density_kernel: str = "spiky"
+    pressure_gradient_correction: bool = True
+    density_reference: str = "rest"
+    vorticity: object | None = None
+    periodic: tuple[bool, ...] | None = None
+    particle_shifting: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3, got {self.dim!r}")
+        check_positive("spacing", self.spacing)
+        check_positive("dt", self.dt)
+        check_positive("rest_density", self.rest_density)
+        check_positive("viscosity", self.viscosity, allow_zero=True)
+        check_positive("divergence_density_error", self.divergence_density_error)
+        density_kernel(self.density_kernel)  # raises for unknown names
+        if self.support_radius is None:
+            object.__setattr__(self, "support_radius", DEFAULT_SUPPORT_RATIO[self.dim] * self.spacing)
+        check_positive("support_radius", self.support_radius)
+        n = lattice_neighbor_count(self.spacing, self.support_radius, self.dim)
+        if n < MIN_LATTICE_NEIGHBORS:
+            raise ValueError(
+                f"support_radius={self.support_radius} with spacing={self.spacing} leaves {n} neighbours "
+                f"per particle (self included) in {self.dim}D; need at least {MIN_LATTICE_NEIGHBORS}: "
+                f"use support_radius >= {DEFAULT_SUPPORT_RATIO[self.dim] * self.spacing:g}"
+            )
+        if self.gravity is None:
+            object.__setattr__(self, "gravity", (0.0, -9.81) if self.dim == 2 else (0.0, -9.81, 0.0))
+        g = tuple(float(v) for v in self.gravity)
+        if len(g) != self.dim or not all(math.isfinite(v) for v in g):
+            raise ValueError(f"gravity must be {self.dim} finite numbers, got {self.gravity!r}")
+        object.__setattr__(self, "gravity", g)
+        if not isinstance(self.pressure_iterations, int) or self.pressure_iterations < 1:
+            raise ValueError(f"pressure_iterations must be an integer >= 1, got {self.pressure_iterations!r}")
+        if self.pressure_tolerance is not None:
+            check_positive("pressure_tolerance", self.pressure_tolerance)
+        if self.max_pressure_iterations < self.pressure_iterations:
+            raise ValueError(
+                f"max_pressure_iterations must be >= pressure_iterations ({self.pressure_iterations}), "
+                f"got {self.max_pressure_iterations!r}"
+            )
+        if self.density_reference not in DENSITY_REFERENCES:
+            raise ValueError(f"density_reference must be one of {DENSITY_REFERENCES}, got {self.density_reference!r}")
+        if self.vorticity is not None:
+            from ..vorticity.config import VorticityConfig
+
+            if not isinstance(self.vorticity, VorticityConfig):
+                raise ValueError(f"vorticity must be a VorticityConfig or None, got {type(self.vorticity).__name__}")
+        if self.convergence_check_every < 1:
+            raise ValueError(f"convergence_check_every must be >= 1, got {self.convergence_check_every!r}")
+        if self.periodic is not None:
+            flags = tuple(self.periodic)
+            if len(flags) != self.dim or not all(isinstance(p, bool) for p in flags):
+                raise ValueError(f"periodic must be None or {self.dim} booleans, got {self.periodic!r}")
+            object.__setattr__(self, "periodic", flags)
+        shift = self.particle_shifting
+        if isinstance(shift, bool) or not isinstance(shift, (int, float)) or not 0.0 <= shift <= MAX_PARTICLE_SHIFTING:
+            raise ValueError(
+                f"particle_shifting must be a number in [0, {MAX_PARTICLE_SHIFTING:g}] (0 = off), got {shift!r}"
+            )
+        object.__setattr__(self, "particle_shifting", float(shift))
+        if shift > 0 and not (self.periodic is not None and all(self.periodic)):
+            raise ValueError(
+                "particle_shifting needs a fully periodic box (periodic = all True): the shift has no free-surface "
+                f"or wall treatment and would push particles out of the fluid; got periodic={self.periodic!r}"
+            )
+
+    def replace(self, **changes) -> SPHConfig:
+        return dataclasses.replace(self, **changes)

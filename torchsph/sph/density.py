@@ -1,0 +1,49 @@
+"""SPH density summation with Akinci boundary contributions (DESIGN §1.2)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ..spatial.pairs import squared_distances
+from ..spatial.table import NeighborTable
+from .kernels import density_kernel
+
+
+class SPHDensity(nn.Module):
+    """``rho_i = sum_j m_j W(x_ij) + sum_b Psi_b W(x_ib)``.
+
+    Args:
+        support_radius: ``h`` in m.
+        dim: 2 or 3.
+        kernel: ``"spiky"`` (default) or ``"poly6"``; see
+            :data:`torchsph.sph.kernels.DENSITY_KERNELS`.
+    """
+
+    def __init__(self, support_radius: float, dim: int, kernel: str = "spiky"):
+        super().__init__()
+        self.h = float(support_radius)
+        self.dim = int(dim)
+        self.kernel_name = kernel
+        self.kernel = density_kernel(kernel)
+
+    def forward(
+        self,
+        positions: torch.Tensor,
+        masses: torch.Tensor,
+        fluid_table: NeighborTable,
+        boundary_positions: torch.Tensor | None = None,
+        boundary_mass: torch.Tensor | None = None,
+        boundary_table: NeighborTable | None = None,
+    ) -> torch.Tensor:
+        """Densities ``(N,)`` in kg/m^dim at ``positions`` ``(N, dim)``.
+
+        ``masses`` ``(N,)`` kg; the fluid table is fluid-vs-fluid (self included), the
+        boundary table fluid-vs-boundary. Padding slots gather zero mass, so they add 0.
+        """
+        r2 = squared_distances(positions, positions, fluid_table)
+        rho = (fluid_table.gather(masses) * self.kernel(r2, self.h, self.dim)).sum(1)
+        if boundary_table is not None:
+            rb2 = squared_distances(positions, boundary_positions, boundary_table)
+            rho = rho + (boundary_table.gather(boundary_mass) * self.kernel(rb2, self.h, self.dim)).sum(1)
+        return rho

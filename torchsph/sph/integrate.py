@@ -1,0 +1,22 @@
+"""Symplectic (semi-implicit) Euler integration (DESIGN §1.6)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ..state import ParticleState
+
+
+class SymplecticEuler(nn.Module):
+    """``v += dt a``; ``x += dt v`` (with the new ``v``). Inactive particles stay put."""
+
+    def __init__(self, dt: float):
+        super().__init__()
+        self.dt = float(dt)
+
+    def forward(self, state: ParticleState, acceleration: torch.Tensor) -> ParticleState:
+        active = state.active[:, None]
+        v = torch.where(active, state.velocities + self.dt * acceleration, state.velocities)
+        x = torch.where(active, state.positions + self.dt * v, state.positions)
+        return state.replace(positions=x, velocities=v)

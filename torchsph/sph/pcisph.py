@@ -1,0 +1,191 @@
+"""Predictive-corrective incompressible SPH pressure solver (Solenthaler & Pajarola 2009).
+
+One solve, with ``a_np`` the non-pressure acceleration of the step (DESIGN §1.5)::
+
+    p = 0, a_p = 0
+    repeat:
+        v* = v + dt (a_np + a_p);  x* = x + dt v*
+        rho* = density at x*   (neighbour tables of the step start)
+        p = max(p + delta (rho* - rho0), 0)          # clamped: free surface
+        a_p = -sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) gradW_ij - sum_b Psi_b p_i/rho_i^2 gradW_ib
+
+``delta = 1 / (alpha beta (|sum gradW|^2 + sum |gradW|^2))``, ``beta = 2 (dt m / rho0)^2``,
+on the prototype lattice particle. ``rho_i`` in the pressure term is the density at the
+step start clamped below at ``rho0`` (Akinci et al. 2012 boundary term with ``p_b = p_i``).
+
+``alpha`` is a constant gradient normalisation: on the prototype lattice the discrete
+first moment ``sum_j V_j (x_j - x_i) (x) gradW_ij`` is ``c I`` with ``c`` about 0.81 (2D,
+h = 2.5 dx) or 0.77 (3D, h = 2 dx) instead of ``I``, so an uncorrected SPH pressure
+gradient is that much too weak and the solver settles at pressures ``1/c`` too high
+(a hydrostatic column showed 1.3-1.4 rho g depth). Scaling the pressure acceleration by
+``alpha = 1/c`` (and ``delta`` by ``1/alpha``, so the correction per iteration is the
+same) makes pressures physical; ``pressure_gradient_correction=False`` in
+:class:`~torchsph.simulator.config.SPHConfig` turns it off.
+
+Closed periodic boxes (``density_reference="mean"`` in :class:`~torchsph.simulator.config.SPHConfig`):
+the error is ``rho* - mean(rho*)`` (mean over each scene's active particles) instead of
+``rho* - rho0``, and ``p`` is not clamped, so it is signed with zero mean per scene. In a
+fully periodic box the volume is fixed and a divergence-free flow can only *strain* the
+particle arrangement, which raises the SPH density sum above ``rho0`` without any
+compression; measured against ``rho0`` that offset becomes a uniform pressure whose
+discrete gradient (``sum_j gradW_ij != 0`` on a strained arrangement) brakes the flow
+(the Taylor–Green vortex lost 87 % of its energy in 0.1 s instead of 15 %).
+
+The density error reported is the compression ``max(rho* - ref, 0) / rho0`` of the last
+prediction (``ref`` = ``rho0``, or the scene mean in the ``"mean"`` mode), as mean and
+maximum over active particles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from torch import nn
+
+from ..state import scene_mean
+from .context import StepContext
+from .density import SPHDensity
+from .kernels import spiky_gradient
+from .prototype import lattice_offsets
+
+
+def lattice_gradient_moment(spacing: float, support_radius: float, dim: int, mass: float, rest_density: float) -> float:
+    """``c`` in ``sum_j V (x_j - x_i) (x) gradW_ij = c I`` on the prototype lattice (``V = m / rho0``)."""
+    off = lattice_offsets(spacing, support_radius, dim)
+    grad = spiky_gradient(-off, support_radius, dim)  # x_i - x_j with x_i at the origin
+    moment = (mass / rest_density) * (off[:, :, None] * grad[:, None, :]).sum(0)
+    return float(moment.diagonal().mean())
+
+
+def pcisph_delta(
+    spacing: float, support_radius: float, dim: int, mass: float, rest_density: float, dt: float, alpha: float = 1.0
+) -> float:
+    """The PCISPH pressure factor ``delta`` (Pa per kg/m^dim) from the prototype particle.
+
+    ``alpha`` is the factor the pressure acceleration is scaled by (see module docstring).
+    """
+    off = lattice_offsets(spacing, support_radius, dim)
+    grad = spiky_gradient(-off, support_radius, dim)  # x_i - x_j with x_i at the origin
+    s = grad.sum(0)
+    denom = (s * s).sum() + (grad * grad).sum()
+    beta = 2.0 * (dt * mass / rest_density) ** 2
+    return float(1.0 / (alpha * beta * denom))
+
+
+@dataclasses.dataclass(frozen=True)
+class PressureResult:
+    """Output of :class:`PCISPHPressure`; all tensors.
+
+    Attributes:
+        acceleration: ``(N, dim)`` pressure acceleration (m/s^2).
+        pressure: ``(N,)`` pressure (Pa, or Pa·m in 2D), >= 0 (signed, zero mean per
+            scene, with ``mean_reference``).
+        density_error_mean, density_error_max: 0-dim, fractions of ``rho0``.
+        iterations: 0-dim int64, iterations run.
+    """
+
+    acceleration: torch.Tensor
+    pressure: torch.Tensor
+    density_error_mean: torch.Tensor
+    density_error_max: torch.Tensor
+    iterations: torch.Tensor
+
+
+class PCISPHPressure(nn.Module):
+    """The prediction-correction loop.
+
+    Args:
+        density: the :class:`SPHDensity` block used for the predicted densities.
+        delta: precomputed factor, see :func:`pcisph_delta`.
+        alpha: pressure-gradient normalisation (1 = none), see the module docstring.
+        iterations: fixed iteration count (paper: 3), or the minimum in tolerance mode.
+        tolerance: ``None`` for fixed mode, else the mean density error to reach.
+        max_iterations: cap in tolerance mode.
+        check_every: iterations between the (host-synchronising) convergence checks.
+        mean_reference: measure the density error against each scene's mean predicted
+            density instead of ``rho0`` and do not clamp pressures (closed periodic
+            boxes; ``SPHConfig.density_reference="mean"``, see the module docstring).
+    """
+
+    def __init__(
+        self,
+        density: SPHDensity,
+        delta: float,
+        alpha: float = 1.0,
+        iterations: int = 3,
+        tolerance: float | None = None,
+        max_iterations: int = 50,
+        check_every: int = 1,
+        mean_reference: bool = False,
+    ):
+        super().__init__()
+        self.density = density
+        self.delta = float(delta)
+        self.alpha = float(alpha)
+        self.iterations = int(iterations)
+        self.tolerance = tolerance
+        self.max_iterations = int(max_iterations)
+        self.check_every = int(check_every)
+        self.mean_reference = bool(mean_reference)
+
+    def _pressure_acceleration(self, ctx: StepContext, pressure, inv_rho_sq, mass_j, boundary_mass_j) -> torch.Tensor:
+        """``a_p`` for ``pressure``; the other arguments are per-step constants hoisted out of the loop."""
+        q = pressure * inv_rho_sq
+        pairs = ctx.fluid_pairs
+        coeff = mass_j * (q[:, None] + pairs.table.gather(q))
+        acc = -(coeff[..., None] * pairs.grad_w).sum(1)
+        if ctx.boundary_pairs is not None:
+            coeff_b = boundary_mass_j * q[:, None]
+            acc = acc - (coeff_b[..., None] * ctx.boundary_pairs.grad_w).sum(1)
+        return self.alpha * acc
+
+    def forward(self, ctx: StepContext, nonpressure_acceleration: torch.Tensor) -> PressureResult:
+        st = ctx.state
+        x, v, dt = st.positions, st.velocities, ctx.dt
+        rho0 = ctx.rest_density
+        active = st.active
+        n_active = active.sum().clamp(min=1).to(x.dtype)
+        # p / rho^2 with rho clamped below at rho0: a splash particle that was isolated at
+        # the step start (rho << rho0) and hits a wall would otherwise get p / rho^2
+        # blown up by its tiny density; compressed particles keep their own density.
+        rho = ctx.density.clamp(min=rho0)
+        inv_rho_sq = 1.0 / (rho * rho)
+        mass_j = ctx.fluid_table.gather(st.masses)
+        boundary_mass_j = None if ctx.boundary_pairs is None else ctx.boundary_table.gather(ctx.boundary_mass)
+        pressure = torch.zeros_like(st.masses)
+        acc_p = torch.zeros_like(x)
+        err_mean = err_max = x.new_zeros(())
+        it = 0
+        while True:
+            v_star = v + dt * (nonpressure_acceleration + acc_p)
+            x_star = x + dt * v_star
+            rho_star = self.density(
+                x_star, st.masses, ctx.fluid_table, ctx.boundary_positions, ctx.boundary_mass, ctx.boundary_table
+            )
+            err = rho_star - rho0
+            if self.mean_reference:  # a Python flag: no host read
+                err = err - scene_mean(err, active, st.batch)
+                pressure = torch.where(active, pressure + self.delta * err, torch.zeros_like(pressure))
+            else:
+                pressure = torch.where(active, (pressure + self.delta * err).clamp(min=0.0), torch.zeros_like(pressure))
+            acc_p = self._pressure_acceleration(ctx, pressure, inv_rho_sq, mass_j, boundary_mass_j)
+            compression = torch.where(active, err.clamp(min=0.0) / rho0, torch.zeros_like(err))
+            err_mean = compression.sum() / n_active
+            err_max = compression.max() if compression.numel() else err_mean
+            it += 1
+            if it < self.iterations:
+                continue
+            if self.tolerance is None or it >= self.max_iterations:
+                break
+            # Tolerance mode: one host synchronisation per check (documented cost).
+            if (it - self.iterations) % self.check_every == 0 and float(err_mean) < self.tolerance:
+                break
+        return PressureResult(
+            acceleration=acc_p,
+            pressure=pressure,
+            density_error_mean=err_mean,
+            density_error_max=err_max,
+            # a fill, not torch.tensor(it): that would copy from the host, syncing a CUDA stream
+            iterations=torch.full((), it, dtype=torch.int64, device=x.device),
+        )
