@@ -21,11 +21,11 @@ import time
 import torch
 
 import torchsph
-from torchsph.simulator.timer import StageTimer
+from torchsph.timing import NO_TIMER, StageTimer
 from torchsph.vorticity import VorticityConfig
 
 
-def _timed_step(sim, state, device, timer=None):
+def _timed_step(sim, state, device, timer=NO_TIMER):
     if device.startswith("cuda"):
         torch.cuda.synchronize()
     t = time.perf_counter()

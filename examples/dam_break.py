@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 import torchsph
+from torchsph.run import run
 
 
 class DamBreak:
@@ -26,8 +27,11 @@ class DamBreak:
         self.steps = 0
 
     def step(self, n: int = 10):
-        """Advance ``n`` steps through the checked driver (grows tables, detects divergence)."""
-        self.state = self.sim.run(self.state, n, check_every=n)
+        """Advance ``n`` steps through the checked run loop (grows tables, detects divergence)."""
+        result = run(self.sim, self.state, n, frame_every=n)
+        if result.exception is not None:
+            raise result.exception
+        self.state = result.state
         self.steps += n
 
     def render(self, path: Path):

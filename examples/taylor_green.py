@@ -18,7 +18,7 @@ import json
 import math
 from pathlib import Path
 
-from torchsph.errors import SimulationDiverged
+from torchsph.run import run
 from torchsph.scene.builtin import taylor_green, taylor_green_velocity
 
 
@@ -40,10 +40,8 @@ class TaylorGreen:
     def step(self, n: int):
         """Advance ``n`` steps through the checked driver (neighbour capacities grown on
         overflow; non-finite values, density errors and CFL > 1 detected)."""
-        try:
-            self.state = self.sim.run(self.state, n, check_every=n)
-        except SimulationDiverged as exc:
-            self.diverged = str(exc)
+        result = run(self.sim, self.state, n, frame_every=n)
+        self.state, self.diverged = result.state, result.error
 
     def render(self) -> dict:
         cfg = self.scene.config

@@ -26,12 +26,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image, ImageDraw
+from PIL import Image
 
 import torchsph
 from torchsph.io.frames import frame_fields
+from torchsph.io.plots import time_series
 from torchsph.io.recording import FrameRecorder, RecorderOptions
 from torchsph.io.render import render_particles
+from torchsph.run import run as run_loop
 from torchsph.vorticity import VorticityConfig
 
 
@@ -51,17 +53,19 @@ class DamBreakRun:
             self.recorder = FrameRecorder(out, self.scene, self.sim, options)
 
     def step(self, n: int):
-        def record(step, state, stacked):
-            self.curves["time"].append(step * self.scene.config.dt)
+        def record(frame):
+            stacked = frame.stacked
+            self.curves["time"].append(frame.state.step * self.scene.config.dt)
             self.curves["kinetic_energy"].append(float(stacked["kinetic_energy"][-1]))
             self.curves["enstrophy"].append(float(stacked["enstrophy"][-1]))
             self.curves["deformable_cells"].append(stacked["deformable_cells"][-1].tolist())
             if self.recorder is not None:
-                self.recorder.frame(step, state, stacked)
+                self.recorder.frame(frame.state.step, frame.state, stacked)
 
-        self.state = self.sim.run(
-            self.state, n, check_every=n, callback=lambda s, st, d: record(self.state.step + s, st, d)
-        )
+        result = run_loop(self.sim, self.state, n, frame_every=n, on_frame=[record])
+        if result.exception is not None:
+            raise result.exception
+        self.state = result.state
 
     def vorticity_magnitude(self) -> np.ndarray:
         """``(N_active,)`` SPH-curl vorticity magnitude in 1/s (the same measure for both runs)."""
@@ -82,30 +86,6 @@ class DamBreakRun:
             vmax=vmax,
             title=f"{self.label}  t = {t:.2f} s",
         )
-
-
-def line_plot(panels, width=900, height=330) -> np.ndarray:
-    """Draw ``panels`` side by side: each ``(title, {label: (t, y)})``; returns an RGB image."""
-    colours = [(40, 90, 220), (220, 50, 40)]
-    image = Image.new("RGB", (width, height), (255, 255, 255))
-    draw = ImageDraw.Draw(image)
-    pw = width // len(panels)
-    for p, (title, series) in enumerate(panels):
-        x0, y0, x1, y1 = p * pw + 60, 30, (p + 1) * pw - 20, height - 40
-        draw.rectangle((x0, y0, x1, y1), outline=(0, 0, 0))
-        draw.text((x0, 8), title, fill=(0, 0, 0))
-        tmax = max(max(t) for t, _ in series.values())
-        ymax = max(max(y) for _, y in series.values()) or 1.0
-        for frac in (0.0, 0.5, 1.0):
-            ty = y1 - frac * (y1 - y0)
-            draw.text((p * pw + 2, ty - 6), f"{frac * ymax:.3g}", fill=(0, 0, 0))
-            draw.text((x0 + frac * (x1 - x0) - 10, y1 + 6), f"{frac * tmax:.2f}s", fill=(0, 0, 0))
-        for c, (label, (t, y)) in enumerate(series.items()):
-            pts = [(x0 + ti / tmax * (x1 - x0), y1 - yi / ymax * (y1 - y0)) for ti, yi in zip(t, y)]
-            if len(pts) > 1:
-                draw.line(pts, fill=colours[c % 2], width=2)
-            draw.text((x0 + 8, y0 + 6 + 14 * c), label, fill=colours[c % 2])
-    return np.asarray(image)
 
 
 class VorticityComparison:
@@ -144,10 +124,11 @@ class VorticityComparison:
             (name, {run.label: (run.curves["time"], run.curves[key]) for run in self.runs})
             for name, key in (
                 ("kinetic energy (J; J/m in 2D)", "kinetic_energy"),
-                ("enstrophy (m^3/s^2; m^2/s^2 in 2D)", "enstrophy"),
+                ("enstrophy (m³/s²; m²/s² in 2D)", "enstrophy"),
             )
         ]
-        Image.fromarray(line_plot(panels)).save(out / "energy_enstrophy.png")
+        title = "dam break: PCISPH with and without multi-level vorticity"
+        time_series(panels, out / "energy_enstrophy.png", title=title)
         plain, multi = self.runs
         summary = {
             "particles": plain.scene.state.num_particles,

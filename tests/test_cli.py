@@ -32,6 +32,29 @@ def test_bench_json_has_the_promised_fields(capsys):
     assert set(out["stage_time_s"]) == {"neighbors", "density", "forces", "pressure", "integrate"}
 
 
+def test_flags_and_set_reach_the_config(tmp_path, capsys):
+    """Named flags and --set overrides end up in the simulator's config (summary.json records it)."""
+    rc = main(
+        ["simulate", "dam_break", "--dim", "2", "--particles", "6x8", "--steps", "4", "--frame-every", "2",
+         "--out", str(tmp_path), "--quiet", "--render-every", "0", "--no-tensorboard", "--dtype", "float64",
+         "--spacing", "0.04", "--viscosity", "0.02", "--pressure-iterations", "4", "--set", "solver.dt=0.001",
+         "--set", "material.rest_density=998.0", "--vorticity", "multilevel", "--vorticity-ratio", "3",
+         "--vorticity-form", "splishsplash", "--k-deform", "0.3", "--set", "vorticity.levels=2",
+         "--vorticity-eps", "0.5,0.1"]
+    )  # fmt: skip
+    assert rc == 0
+    cfg = json.loads((tmp_path / "summary.json").read_text())["config"]
+    assert (cfg["spacing"], cfg["viscosity"], cfg["pressure_iterations"], cfg["dt"], cfg["rest_density"]) == (
+        0.04, 0.02, 4, 0.001, 998.0
+    )
+    v = cfg["vorticity"]
+    assert (v["levels"], v["ratio"], v["form"], v["k_deform"], v["eps"]) == (2, 3, "splishsplash", 0.3, [0.5, 0.1])
+    frame = __import__("numpy").load(tmp_path / "frames" / "frame_000004.npz")
+    assert frame["positions"].dtype == __import__("numpy").float64
+    rc = main(["simulate", "dam_break", "--dim", "2", "--out", str(tmp_path / "x"), "--set", "domain.size=[1, 1]"])
+    assert rc == 2 and "applies to scene files" in capsys.readouterr().err
+
+
 def test_bad_cli_value_is_a_clear_error(capsys, tmp_path):
     rc = main(["simulate", "dam_break", "--dim", "2", "--dt", "-1", "--steps", "1", "--out", str(tmp_path)])
     assert rc == 2

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -291,14 +292,16 @@ def test_progress_lines_count_trajectories():
     from torchsph.data.report import Progress
 
     stream = io.StringIO()  # not a terminal: one line per update (at most every few seconds, always at the end)
-    p = Progress(3, frames=5, write_every=2, stream=stream)
+    p = Progress(3, frames=5, write_every=2, stream=stream, min_interval_s=0.0)
     p.start_group("train 0..1")
     p.frame(1, members=2)
     p.trajectories_done(2)
     p.trajectories_done(1, skipped=True)
-    lines = stream.getvalue().splitlines()
-    assert lines[0].startswith("[") and "0/3 trajectories  train 0..1 frame 1/4" in lines[0]
-    assert "24/24 steps" in lines[-1] and "3/3 trajectories" in lines[-1] and "resumed" in lines[-1]
+    text = stream.getvalue()
+    draws = [d for d in re.split(r"[\r\n]", text) if d.strip()]
+    frame = [d for d in draws if "0/3 trajectories  train 0..1 frame 1/4" in d]
+    assert len(frame) == 1 and frame[0].startswith("[") and " 4/24 steps" in frame[0]
+    assert "24/24 steps" in draws[-1] and "3/3 trajectories" in draws[-1] and "resumed" in draws[-1]
     quiet = Progress(3, frames=5, write_every=2, quiet=True, stream=stream)
     quiet.trajectories_done(3)
-    assert stream.getvalue().splitlines() == lines
+    assert stream.getvalue() == text

@@ -2,6 +2,7 @@
 
 import io
 import json
+import re
 
 import numpy as np
 import pytest
@@ -112,9 +113,12 @@ def test_progress_bar_reports_rate_and_eta():
     bar = ProgressBar(100, stream=buf, min_interval_s=0.0)
     bar.update(50, "density_err=0.01")
     bar.update(100)
-    lines = buf.getvalue().splitlines()
-    assert len(lines) == 2 and lines[0].startswith("[##############--------------] 50/100 steps")
-    assert "steps/s" in lines[0] and "ETA" in lines[0] and "density_err=0.01" in lines[0]
+    text = buf.getvalue()
+    draws = [d for d in re.split(r"[\r\n]", text) if d.strip()]
+    half = [d for d in draws if " 50/100 steps" in d]
+    assert len(half) == 1 and half[0].startswith("[##############--------------] 50/100 steps")
+    assert "steps/s" in half[0] and "ETA" in half[0] and "density_err=0.01" in half[0]
+    assert draws[-1].startswith("[" + "#" * 28 + "] 100/100 steps") and text.endswith("\n")  # closed at the total
 
 
 def _accumulator(folder):

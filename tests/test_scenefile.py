@@ -110,7 +110,7 @@ def test_python_api_matches_the_file_and_missing_mesh_names_the_path(tmp_path):
 def test_vorticity_table_reaches_the_solver_config():
     data = _parse(SMALL)
     data["vorticity"] = {"levels": 2, "eps": [0.5, 0.1]}
-    config = SceneSpec.from_dict(data).config()
+    config = SceneSpec.from_dict(data).config
     assert config.vorticity.levels == 2 and tuple(config.vorticity.eps) == (0.5, 0.1)
 
 
@@ -151,7 +151,7 @@ def test_splishsplash_json_subset_and_warning(tmp_path):
     for field in ("Configuration.cflMethod", "Materials[0].colorMapType", "RigidBodies[0].mapInvert",
                   "Fluid (section)", "simulationMethod=4"):  # fmt: skip
         assert field in text, field
-    assert spec.solver.spacing == 0.02 and spec.duration == 0.5 and spec.material.viscosity == 0.02
+    assert spec.config.spacing == 0.02 and spec.duration == 0.5 and spec.config.viscosity == 0.02
     assert spec.domain.lo == pytest.approx((0.0, 0.0, 0.0)) and spec.domain.size == pytest.approx((0.4, 0.4, 0.4))
     assert spec.fluid_blocks[0].lo == pytest.approx((0.05, 0.0, 0.05))
     assert spec.obstacles[0].rotation[1] == pytest.approx(28.6479, abs=1e-3)  # 0.5 rad about y
@@ -167,7 +167,16 @@ def test_simulate_runs_a_scene_file(tmp_path, capsys):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["scene"] == "tiny" and summary["steps"] == 20 and len(summary["history"]) == 2
     assert summary["outputs"]["tensorboard"] is None and summary["outputs"]["renders"] is None
-    assert main(["simulate", str(path), "--out", str(tmp_path / "o2"), "--dt", "0.001"]) == 2
-    assert "--dt cannot be combined with a scene file" in capsys.readouterr().err
+    # named flags and --set override the file's settings (steps follow duration / dt)
+    args = ["--dt", "0.001", "--set", "material.viscosity=0.05", "--set", "output.render_every=0", "--quiet"]
+    assert main(["simulate", str(path), "--out", str(tmp_path / "o2"), *args]) == 0
+    summary = json.loads((tmp_path / "o2" / "summary.json").read_text())
+    assert summary["config"]["dt"] == 0.001 and summary["config"]["viscosity"] == 0.05 and summary["steps"] == 40
+    assert main(["simulate", str(path), "--out", str(tmp_path / "o4"), "--particles", "4x4"]) == 2
+    assert "--particles applies to built-in scenes" in capsys.readouterr().err
+    assert main(["simulate", str(path), "--out", str(tmp_path / "o5"), "--set", "solver.dtt=1"]) == 2
+    assert "unknown key solver.dtt" in capsys.readouterr().err
+    assert main(["simulate", str(path), "--out", str(tmp_path / "o6"), "--set", "solver.dt"]) == 2
+    assert "--set takes SECTION.KEY=VALUE" in capsys.readouterr().err
     assert main(["simulate", "no_such_scene", "--out", str(tmp_path / "o3")]) == 2
     assert "scene must be one of" in capsys.readouterr().err

@@ -37,6 +37,8 @@ DIVERGENCE_ADVICE = (
 
 def check_positive(name: str, value, allow_zero: bool = False) -> float:
     """Return ``float(value)`` or raise ``ValueError`` naming ``name`` and the allowed range."""
+    if isinstance(value, (str, bytes, bool)):  # float("0.002") would pass and fail later
+        raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):

@@ -10,8 +10,8 @@ import numpy as np
 import torch
 
 from ..scene.builtin import SCENES
-from ..simulator.timer import StageTimer
 from ..spatial.search import resolve_backend
+from ..timing import StageTimer
 from .common import add_scene_args, build_scene, setup
 
 
@@ -31,7 +31,7 @@ def cmd_bench(args) -> int:
         if args.device.startswith("cuda"):
             torch.cuda.synchronize()
         t = time.perf_counter()
-        state, diag = sim(state, timer=timer if args.stages else None)
+        state, diag = sim(state, timer=timer) if args.stages else sim(state)
         if args.device.startswith("cuda"):
             torch.cuda.synchronize()
         step_times.append(time.perf_counter() - t)
@@ -58,7 +58,7 @@ def cmd_bench(args) -> int:
         "dtype": args.dtype,
         "threads": torch.get_num_threads(),
         "neighbor_backend": resolve_backend(sim.fluid_search.backend, torch.device(args.device)),
-        "vorticity": args.vorticity,
+        "vorticity": "none" if sim.vorticity is None else "multilevel",
         "vorticity_config": None if sim.vorticity is None else dataclasses.asdict(sim.vorticity.config),
         "stage_time_s": {k: v / args.steps for k, v in timer.totals.items()} if args.stages else None,
         "torch": torch.__version__,

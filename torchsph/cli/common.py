@@ -4,10 +4,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 
 import torch
 
 from ..scene.builtin import make_scene
+from ..vorticity.config import VorticityConfig
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -17,24 +24,55 @@ def number_tuple(cast, sep: str):
     return lambda s: tuple(cast(v) for v in s.split(sep))
 
 
+def parse_value(text: str):
+    """A ``--set`` value in TOML syntax (``0.001``, ``[0, -9.81]``, ``true``); anything else is a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_overrides(items) -> dict[str, dict]:
+    """``["solver.dt=0.001", ...]`` as ``{"solver": {"dt": 0.001}}``; a malformed item raises naming it."""
+    out: dict[str, dict] = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not section or not name:
+            raise ValueError(f"--set takes SECTION.KEY=VALUE (e.g. solver.dt=0.001), got {item!r}")
+        out.setdefault(section, {})[name] = parse_value(value.strip())
+    return out
+
+
 def add_scene_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dim", type=int, default=3, choices=(2, 3), help="spatial dimension")
+    p.add_argument("--dim", type=int, default=None, choices=(2, 3), help="spatial dimension of a built-in scene (3)")
     p.add_argument(
         "--particles",
         type=number_tuple(int, "x"),
         default=None,
-        help="fluid block counts per axis, e.g. 33x41x33 (default: the scene's)",
+        help="fluid block counts per axis of a built-in scene, e.g. 33x41x33 (default: the scene's)",
     )
-    p.add_argument("--spacing", type=float, default=None, help="particle spacing in m")
-    p.add_argument("--dt", type=float, default=None, help="time step in s")
-    p.add_argument("--viscosity", type=float, default=None, help="kinematic viscosity in m^2/s")
+    p.add_argument("--spacing", type=float, default=None, help="particle spacing in m (= --set solver.spacing=...)")
+    p.add_argument("--dt", type=float, default=None, help="time step in s (= --set solver.dt=...)")
+    p.add_argument("--viscosity", type=float, default=None, help="kinematic viscosity in m^2/s (material.viscosity)")
     p.add_argument("--pressure-iterations", type=int, default=None, help="fixed PCISPH iterations (default 3)")
     p.add_argument("--pressure-tolerance", type=float, default=None, help="tolerance mode: mean density error")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a setting with a TOML value, repeatable: solver.<any SPHConfig field>, material.rest_density, "
+        "material.viscosity, vorticity.<any VorticityConfig field>; for scene files also domain, output, ...",
+    )
     p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     p.add_argument("--dtype", default="float32", choices=sorted(DTYPES))
-    p.add_argument("--threads", type=int, default=None, help="CPU threads (torch.set_num_threads)")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads (torch.set_num_threads, >= 1)")
     v = p.add_argument_group("multi-level vorticity (Jang et al.)")
-    v.add_argument("--vorticity", default="none", choices=("none", "multilevel"), help="vorticity confinement")
+    v.add_argument(
+        "--vorticity", default=None, choices=("none", "multilevel"), help="vorticity confinement (default: the scene's)"
+    )
     v.add_argument("--vorticity-levels", type=int, default=None, help="grid levels n (default 3)")
     v.add_argument("--vorticity-ratio", type=int, default=None, help="cell-size / interval ratio r (default 2)")
     v.add_argument(
@@ -47,36 +85,74 @@ def add_scene_args(p: argparse.ArgumentParser) -> None:
     v.add_argument("--vorticity-form", default=None, choices=("paper", "splishsplash"), help="confinement form")
 
 
-def vorticity_config(args):
-    """The :class:`VorticityConfig` the flags describe, or ``None`` for ``--vorticity none``."""
-    flags = {
-        "levels": args.vorticity_levels,
-        "ratio": args.vorticity_ratio,
-        "eps": args.vorticity_eps,
-        "k_deform": args.k_deform,
-        "form": args.vorticity_form,
-    }
-    if args.vorticity == "none":
-        given = [k for k, val in flags.items() if val is not None]
-        if given:
-            raise ValueError(f"vorticity options {given} need --vorticity multilevel")
-        return None
-    from ..vorticity import VorticityConfig
+#: Named flags and the setting each one overrides.
+FLAG_SETTINGS = {
+    "spacing": ("solver", "spacing"),
+    "dt": ("solver", "dt"),
+    "pressure_iterations": ("solver", "pressure_iterations"),
+    "pressure_tolerance": ("solver", "pressure_tolerance"),
+    "viscosity": ("material", "viscosity"),
+    "vorticity_levels": ("vorticity", "levels"),
+    "vorticity_ratio": ("vorticity", "ratio"),
+    "vorticity_eps": ("vorticity", "eps"),
+    "k_deform": ("vorticity", "k_deform"),
+    "vorticity_form": ("vorticity", "form"),
+}
 
-    return VorticityConfig(**{k: val for k, val in flags.items() if val is not None})
+
+def scene_overrides(args) -> tuple[dict[str, dict], str | None]:
+    """``(overrides, vorticity_switch)``: the named flags and every ``--set``, as sections of
+    settings, and ``--vorticity`` (``"none"``, ``"multilevel"`` or ``None`` for the scene's own)."""
+    out = parse_overrides(args.overrides)
+    for flag, (section, key) in FLAG_SETTINGS.items():
+        value = getattr(args, flag)
+        if value is not None:
+            out.setdefault(section, {})[key] = list(value) if isinstance(value, tuple) else value
+    if args.vorticity == "none" and out.get("vorticity"):
+        raise ValueError(f"vorticity options {sorted(out['vorticity'])} need --vorticity multilevel")
+    return out, args.vorticity
 
 
 def build_scene(args, name):
-    kw = {"dim": args.dim, "device": args.device, "dtype": DTYPES[args.dtype]}
+    """The built-in scene ``name`` with the command line's settings (:func:`scene_overrides`)."""
+    overrides, switch = scene_overrides(args)
+    other = sorted(set(overrides) - {"solver", "material", "vorticity"})
+    if other:
+        raise ValueError(
+            f"--set {other[0]}.* applies to scene files; a built-in scene takes solver, material and vorticity"
+        )
+    kw = {"dim": args.dim or 3, "device": args.device, "dtype": DTYPES[args.dtype]}
     if args.particles is not None:
         kw["particles"] = args.particles
-    for key in ("spacing", "dt", "viscosity", "pressure_iterations", "pressure_tolerance"):
-        if getattr(args, key) is not None:
-            kw[key] = getattr(args, key)
-    vorticity = vorticity_config(args)
-    if vorticity is not None:
-        kw["vorticity"] = vorticity
-    return make_scene(name, **kw)
+    for section in ("solver", "material"):
+        for key, value in overrides.get(section, {}).items():
+            kw[key] = tuple(value) if isinstance(value, list) else value
+    if switch == "multilevel" or (switch is None and "vorticity" in overrides):
+        kw["vorticity"] = VorticityConfig.from_table(overrides.get("vorticity", {}), where="vorticity")
+    try:
+        return make_scene(name, **kw)
+    except TypeError as exc:  # a --set key that is no SPHConfig field
+        raise ValueError(f"--set: {exc}") from None
+
+
+def apply_overrides(data: dict, args) -> dict:
+    """A scene file's parsed tables with the command line's settings merged in (the file's keys
+    replaced); ``--dim`` and ``--particles`` are refused: a file sets its own."""
+    for flag in ("dim", "particles"):
+        if getattr(args, flag) is not None:
+            raise ValueError(f"--{flag} applies to built-in scenes; {args.scene} sets its own (dim, fluid_blocks)")
+    overrides, switch = scene_overrides(args)
+    data = dict(data)
+    for section, values in overrides.items():
+        table = data.get(section, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"--set {section}.*: {section} is not a table in {args.scene}")
+        data[section] = dict(table) | values
+    if switch == "none":
+        data.pop("vorticity", None)
+    elif switch == "multilevel":
+        data.setdefault("vorticity", {})
+    return data
 
 
 def setup(args) -> None:

@@ -5,19 +5,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
-import time
 from pathlib import Path
 
-from ..errors import SimulationDiverged
 from ..scene.builtin import SCENES
-from .common import DTYPES, add_scene_args, build_scene, json_default, setup
+from .common import DTYPES, add_scene_args, apply_overrides, build_scene, json_default, setup
 
 #: ``torchsph simulate`` defaults for built-in scenes (scene files bring their own).
 _SIMULATE_DEFAULTS = {
     "steps": 500, "frame_every": 10, "render_every": 1, "checkpoint_every": 10, "frame_format": "both",
     "surface_every": 0,
 }  # fmt: skip
-_SCENE_FILE_CONFLICTS = ("particles", "spacing", "dt", "viscosity", "pressure_iterations", "pressure_tolerance")
 
 
 def _simulate_scene(args):
@@ -28,10 +25,7 @@ def _simulate_scene(args):
         raise ValueError(f"scene must be one of {sorted(SCENES)} or a .toml / .json scene file, got {args.scene!r}")
     from ..scene.file import load_scene_file
 
-    given = [k for k in _SCENE_FILE_CONFLICTS if getattr(args, k) is not None]
-    if given:
-        raise ValueError(f"--{given[0].replace('_', '-')} cannot be combined with a scene file; set it in {args.scene}")
-    spec = load_scene_file(args.scene)
+    spec = load_scene_file(args.scene, transform=lambda data: apply_overrides(data, args))
     o = spec.output
     defaults = {
         "steps": spec.steps,
@@ -61,14 +55,9 @@ def _recorder_options(args, out: Path, tensorboard_default: bool):
     )
 
 
-def _hook_states(sim) -> list:
-    return [h.checkpoint_state() if hasattr(h, "checkpoint_state") else None for h in sim.state_hooks]
-
-
 def cmd_simulate(args) -> int:
-    from ..io.checkpoint import load_checkpoint, save_checkpoint
-    from ..io.monitor import ProgressBar
     from ..io.recording import FrameRecorder
+    from ..run import RunRecord, load_run_checkpoint, run
 
     setup(args)
     scene, defaults, tensorboard_default = _simulate_scene(args)
@@ -82,63 +71,34 @@ def cmd_simulate(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
-    state = scene.state
-    history: list[dict] = []
-    totals = {"wall_corrections": 0, "max_speed": 0.0}
+    state, record = scene.state, RunRecord()
     if args.resume:
-        state, extra = load_checkpoint(ckpt_path, device=args.device, sim=sim)
+        state, record, extra = load_run_checkpoint(ckpt_path, sim, device=args.device)
         if extra.get("scene") != scene.name or state.num_particles != scene.state.num_particles:
             raise ValueError(
                 f"--resume: {ckpt_path} holds scene {extra.get('scene')!r} with {state.num_particles} particles, "
                 f"but the command builds {scene.name!r} with {scene.state.num_particles}"
             )
-        history, totals = extra["history"], extra["totals"]
-        for hook, saved in zip(sim.state_hooks, extra.get("hooks", [])):
-            if saved is not None:
-                hook.restore_checkpoint_state(saved)
     start = state.step
-    remaining = max(0, args.steps - start)
     options = _recorder_options(args, out, tensorboard_default)
     recorder = FrameRecorder(out, scene, sim, options, resume_step=start if args.resume else None)
     settings = {"scene": scene.name, "particles": scene.state.num_particles, "steps": args.steps}
     settings |= dataclasses.asdict(scene.config)
     recorder.settings(settings, ["final/density_error_mean", "final/max_speed", "final/particles_outside"])
-    progress = None if args.quiet else ProgressBar(args.steps, start=start)
-    clock = {"t": time.perf_counter(), "frames": 0}
-    t0 = clock["t"]
-
-    def checkpoint(state):
-        extra = {"scene": scene.name, "history": history, "totals": totals, "hooks": _hook_states(sim)}
-        save_checkpoint(ckpt_path, state, sim, extra)
-
-    def on_frame(_done, state, stacked):
-        sim_time = time.perf_counter() - clock["t"]
-        step = state.step
-        totals["wall_corrections"] += int(stacked["wall_corrections"].sum())
-        totals["max_speed"] = max(totals["max_speed"], float(stacked["max_speed"].max()))
-        last = {k: float(v[-1]) if v.dim() == 1 else v[-1].tolist() for k, v in stacked.items() if v.dim() in (1, 2)}
-        last["step"] = step
-        last["time"] = step * scene.config.dt
-        last["active_particles"] = int(state.active.sum())
-        history.append(last)
-        recorder.frame(step, state, stacked, sim_time / max(1, len(stacked["cfl"])))
-        clock["frames"] += 1
-        if args.checkpoint_every and clock["frames"] % args.checkpoint_every == 0:
-            checkpoint(state)
-        if progress is not None:
-            progress.update(step, f"density_err={last['density_error_mean']:.4f} max_speed={last['max_speed']:.2f}")
-        clock["t"] = time.perf_counter()
-
-    status = "ok"
-    error = None
-    try:
-        state = sim.run(state, remaining, check_every=args.frame_every, callback=on_frame)
-    except SimulationDiverged as exc:
-        status, error = "diverged", str(exc)
-        state = None
-    wall = time.perf_counter() - t0
-    if state is not None and args.checkpoint_every:
-        checkpoint(state)
+    result = run(
+        sim,
+        state,
+        max(0, args.steps - start),
+        args.frame_every,
+        on_frame=[lambda f: recorder.frame(f.state.step, f.state, f.stacked, f.step_time_s)],
+        record=record,
+        checkpoint=ckpt_path if args.checkpoint_every else None,
+        checkpoint_every=args.checkpoint_every,
+        checkpoint_extra={"scene": scene.name},
+        progress=not args.quiet,
+        total_steps=args.steps,
+    )
+    history = result.record.history
     final = history[-1] if history else {}
     animation = recorder.finish(
         {f"final/{k}": final[k] for k in ("density_error_mean", "max_speed", "particles_outside") if k in final},
@@ -146,19 +106,19 @@ def cmd_simulate(args) -> int:
     )
     summary = {
         "scene": scene.name,
-        "status": status,
-        "error": error,
+        "status": result.status,
+        "error": result.error,
         "particles": scene.state.num_particles,
         "boundary_particles": 0 if scene.boundary is None else scene.boundary.num_particles,
         "steps": args.steps,
         "resumed_from_step": start if args.resume else None,
         "dt": scene.config.dt,
-        "wall_time_s": wall,
-        "steps_per_s": remaining / wall if wall > 0 else None,
+        "wall_time_s": result.wall_time_s,
+        "steps_per_s": result.steps / result.wall_time_s if result.wall_time_s > 0 else None,
         "config": dataclasses.asdict(scene.config),
         "final": history[-1] if history else None,
-        "wall_corrections_total": totals["wall_corrections"],
-        "max_speed_over_run": totals["max_speed"],
+        "wall_corrections_total": result.record.totals["wall_corrections"],
+        "max_speed_over_run": result.record.totals["max_speed"],
         "hooks": [h.summary() for h in sim.state_hooks if hasattr(h, "summary")],
         "outputs": {
             "frames": str(recorder.frames_dir),
@@ -174,11 +134,10 @@ def cmd_simulate(args) -> int:
     print(f"wrote {len(history)} frames to {recorder.frames_dir} and {out / 'summary.json'}")
     if animation is not None:
         print(f"animation: {animation}")
-    if state is None:
-        print(f"error: {error}", file=sys.stderr)
+    if result.status != "ok":
+        print(f"error: {result.error}", file=sys.stderr)
         return 2
     return 0
-
 
 
 def register(sub) -> None:

@@ -7,21 +7,30 @@ from pathlib import Path
 
 
 class Progress:
-    """Progress over trajectories and frames on stderr, drawn by :class:`torchsph.io.monitor.ProgressBar`.
+    """Progress over trajectories and frames on stderr, drawn by :class:`torchsph.io.monitor.ProgressBar` (tqdm).
 
     The bar counts trajectory-steps (one solver step of one trajectory; a batch of ``B``
     advances ``B`` per step), so its rate and ETA hold across batch sizes; the text names
     the trajectories written and the current group's frame. ``quiet`` turns it off.
     """
 
-    def __init__(self, total_trajectories: int, frames: int, write_every: int, quiet: bool = False, stream=None):
+    def __init__(
+        self,
+        total_trajectories: int,
+        frames: int,
+        write_every: int,
+        quiet: bool = False,
+        stream=None,
+        min_interval_s: float = 5.0,
+    ):
         from ..io.monitor import ProgressBar
 
         self.total = total_trajectories
         self.frames = frames
         self.write_every = write_every
         self.steps_per_trajectory = (frames - 1) * write_every
-        self.bar = None if quiet else ProgressBar(max(1, total_trajectories * self.steps_per_trajectory), stream=stream)
+        total = max(1, total_trajectories * self.steps_per_trajectory)
+        self.bar = None if quiet else ProgressBar(total, stream=stream, min_interval_s=min_interval_s)
         self.done = 0
         self.label = ""
 

@@ -26,13 +26,15 @@ import torch
 from torch import nn
 
 from ..errors import SimulationDiverged
+from ..run import run
+from ..scene.assemble import batch_boundary, fluid_domain, tank_walls
 from ..simulator.config import SPHConfig
 from ..simulator.simulator import Simulator
 from ..spatial.search import NeighborSearch
-from ..sph.boundary import boundary_particles, box_wall_points, layers_to_fill_support
+from ..sph.boundary import layers_to_fill_support
 from ..sph.forces import Viscosity
-from ..sph.prototype import prototype_mass
 from ..state import BoundaryParticles, ParticleState, ParticleType
+from ..vorticity.config import VorticityConfig
 from .families import TrajectoryInit
 from .spec import DatasetSpec, obstacle_mesh_path, periodic_axes
 
@@ -84,36 +86,10 @@ def solver_config(spec: DatasetSpec) -> SPHConfig:
 
 
 def vorticity_options(spec: DatasetSpec) -> dict:
-    """``{"vorticity": VorticityConfig(...)}`` for ``solver.vorticity = "multilevel"``, else ``{}``.
-
-    Imported at call time: a missing :mod:`torchsph.vorticity` is an error only for specs
-    that ask for it.
-    """
+    """``{"vorticity": VorticityConfig(...)}`` for ``solver.vorticity = "multilevel"``, else ``{}``."""
     if spec["solver"]["vorticity"] == "none":
         return {}
-    try:
-        from ..vorticity import VorticityConfig
-    except ImportError as exc:
-        raise ValueError(
-            "solver.vorticity = 'multilevel' needs torchsph.vorticity, which this installation lacks "
-            f"({exc}); use solver.vorticity = 'none'"
-        ) from None
-    if "vorticity" not in {f.name for f in dataclasses.fields(SPHConfig)}:
-        raise ValueError("solver.vorticity = 'multilevel' needs SPHConfig(vorticity=...), which this version lacks")
-    try:
-        return {"vorticity": VorticityConfig(**spec["vorticity"])}
-    except TypeError as exc:
-        raise ValueError(f"vorticity: {exc}") from None
-
-
-def wall_layers(config: SPHConfig) -> int:
-    return layers_to_fill_support(config.spacing, config.support_radius)
-
-
-def wall_points(spec: DatasetSpec, config: SPHConfig) -> torch.Tensor:
-    """Box wall particle positions ``(B, dim)`` float64 in m."""
-    lo = [0.0] * spec.dim
-    return box_wall_points(lo, spec["box"]["size"], config.spacing, layers=wall_layers(config), dtype=torch.float64)
+    return {"vorticity": VorticityConfig.from_table(spec["vorticity"] or {})}
 
 
 def obstacle_particles(spec: DatasetSpec, config: SPHConfig) -> BoundaryParticles | None:
@@ -142,9 +118,8 @@ def solid_particles(spec: DatasetSpec, config: SPHConfig) -> tuple[torch.Tensor,
     if any(periodic_axes(spec)):  # a closed periodic box: no walls (and no obstacle, validated)
         empty = torch.zeros((0, spec.dim), dtype=torch.float64)
         return empty, torch.zeros(0, dtype=torch.float64), 0
-    walls = wall_points(spec, cfg)
-    mass = prototype_mass(cfg.spacing, cfg.support_radius, cfg.dim, cfg.rest_density, cfg.density_kernel)
-    wall_mass = boundary_particles(walls, cfg.support_radius, cfg.rest_density, volume=mass / cfg.rest_density).mass
+    tank = tank_walls(cfg, [0.0] * spec.dim, spec["box"]["size"])
+    walls, wall_mass = tank.positions, tank.mass
     ob = obstacle_particles(spec, cfg)
     if ob is None:
         return walls, wall_mass, walls.shape[0]
@@ -156,15 +131,15 @@ def domain_box(spec: DatasetSpec) -> tuple[list[float], list[float]]:
     itself (the period)."""
     if any(periodic_axes(spec)):
         return [0.0] * spec.dim, list(spec["box"]["size"])
-    half = 0.5 * spec.spacing
-    return [-half] * spec.dim, [s + half for s in spec["box"]["size"]]
+    lo, hi = fluid_domain([0.0] * spec.dim, spec["box"]["size"], spec.spacing)
+    return list(lo), list(hi)
 
 
 def output_bounds(spec: DatasetSpec, config: SPHConfig) -> list[list[float]]:
     """``bounds`` of the metadata: the fluid domain (a periodic box: the box), or the wall shell
     when walls are written."""
     if spec["box"]["walls_in_output"]:
-        pad = wall_layers(config) * spec.spacing
+        pad = layers_to_fill_support(config.spacing, config.support_radius) * spec.spacing
         return [[-pad, s + pad] for s in spec["box"]["size"]]
     lo, hi = domain_box(spec)
     return [[a, b] for a, b in zip(lo, hi)]
@@ -216,16 +191,10 @@ class BatchRun:
         member = torch.repeat_interleave(torch.arange(len(sizes)), torch.tensor(sizes))
         x = torch.cat([i.positions for i in self.inits]).to(device=dev, dtype=dt)
         v = torch.cat([i.velocities for i in self.inits]).to(device=dev, dtype=dt)
-        mass = prototype_mass(cfg.spacing, cfg.support_radius, cfg.dim, cfg.rest_density, cfg.density_kernel)
         batch = member.to(dev) if len(sizes) > 1 else None
-        state = ParticleState.from_positions(x, mass, velocities=v, batch=batch)
-        ns, members = self.solid.shape[0], len(sizes)
-        solid_batch = torch.arange(members).repeat_interleave(ns).to(dev) if batch is not None else None
-        boundary = None
-        if ns:
-            boundary = BoundaryParticles(
-                self.solid.repeat(members, 1).to(dev, dt), self.solid_mass.repeat(members).to(dev, dt), solid_batch
-            )
+        state = ParticleState.from_positions(x, cfg.particle_mass(), velocities=v, batch=batch)
+        solids = BoundaryParticles(self.solid.to(dev, dt), self.solid_mass.to(dev, dt))
+        boundary = batch_boundary(solids, len(sizes))
         nu = torch.tensor([i.viscosity for i in self.inits], dtype=torch.float64)[member].to(dev)
         return state, boundary, nu, member.to(dev)
 
@@ -240,17 +209,19 @@ class BatchRun:
         frames = [state.positions.detach().cpu().numpy().astype(np.float32)]
         errors = [meter(state)]
 
-        def on_chunk(step, st, stacked):
-            x = st.positions.detach().cpu().numpy().astype(np.float32)
+        def collect(frame):
+            x = frame.state.positions.detach().cpu().numpy().astype(np.float32)
             if not np.isfinite(x).all():
-                raise SimulationDiverged(step, "nonfinite_positions", float("nan"))
+                raise SimulationDiverged(frame.state.step, "nonfinite_positions", float("nan"))
             frames.append(x)
-            errors.append(meter(st))
+            errors.append(meter(frame.state))
             if self.on_frame is not None:
                 self.on_frame(len(frames) - 1)
 
         we = spec.write_every
-        sim.run(state, (spec.frames - 1) * we, check_every=we, callback=on_chunk)
+        result = run(sim, state, (spec.frames - 1) * we, we, on_frame=[collect])
+        if result.exception is not None:
+            raise result.exception
         stacked = np.stack(frames)  # (T, N_total, dim)
         err = np.stack(errors)  # (T, members, 2)
         return [self._member(stacked, member.cpu().numpy(), k, err[:, k]) for k in range(len(self.inits))]

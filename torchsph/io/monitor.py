@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 
 import numpy as np
 import torch
@@ -114,40 +113,37 @@ class TensorBoardMonitor:
 
 
 class ProgressBar:
-    """A one-line progress bar with steps/s and time remaining, on ``stream`` (stderr).
+    """A progress bar over steps (tqdm) with steps/s, time remaining and a status text, on ``stream``.
 
-    On a terminal the line is redrawn in place; otherwise (logs, CI) one line is printed
-    per update at most every ``min_interval_s`` seconds (and always at the end).
+    ``update(done, extra)`` moves it to ``done`` of ``total`` steps; it closes itself at the
+    total. On a terminal it redraws in place; in logs it redraws at most every
+    ``min_interval_s`` seconds.
     """
 
-    def __init__(self, total: int, start: int = 0, stream=None, width: int = 28, min_interval_s: float = 5.0):
-        self.total, self.start = int(total), int(start)
-        self.stream = sys.stderr if stream is None else stream
-        self.width = width
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.min_interval_s = min_interval_s
-        self.t0 = time.perf_counter()
-        self._last_print = -math.inf
+    FORMAT = "[{bar:28}] {n}/{total} steps  {rate_fmt}  ETA {remaining}  {desc}"
 
-    def line(self, done: int, extra: str = "") -> str:
-        """The bar text for ``done`` of ``total`` steps."""
-        elapsed = time.perf_counter() - self.t0
-        rate = (done - self.start) / elapsed if elapsed > 0 else 0.0
-        frac = done / self.total if self.total else 1.0
-        fill = int(round(self.width * frac))
-        eta = (self.total - done) / rate if rate > 0 else math.inf
-        eta_s = "--:--" if not math.isfinite(eta) else f"{int(eta // 60):d}:{int(eta % 60):02d}"
-        bar = "#" * fill + "-" * (self.width - fill)
-        return f"[{bar}] {done}/{self.total} steps  {rate:.1f} steps/s  ETA {eta_s}" + (f"  {extra}" if extra else "")
+    def __init__(self, total: int, start: int = 0, stream=None, min_interval_s: float = 5.0):
+        from tqdm import tqdm
+
+        stream = sys.stderr if stream is None else stream
+        tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.total = int(total)
+        self._bar = tqdm(
+            total=self.total,
+            initial=int(start),
+            file=stream,
+            ascii="-#",
+            bar_format=self.FORMAT,
+            unit="steps",
+            mininterval=0.1 if tty else min_interval_s,
+            dynamic_ncols=tty,
+        )
 
     def update(self, done: int, extra: str = "") -> None:
-        now = time.perf_counter()
-        final = done >= self.total
-        if self.tty:
-            self.stream.write("\r" + self.line(done, extra).ljust(100) + ("\n" if final else ""))
-        elif final or now - self._last_print >= self.min_interval_s:
-            self.stream.write(self.line(done, extra) + "\n")
-        else:
+        """Advance to ``done`` steps with the status text ``extra``."""
+        if self._bar.disable:
             return
-        self._last_print = now
-        self.stream.flush()
+        self._bar.set_description_str(extra, refresh=False)
+        self._bar.update(int(done) - self._bar.n)
+        if done >= self.total:
+            self._bar.close()

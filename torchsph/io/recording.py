@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..scene.file import FRAME_FORMATS
+from ..scene.spec import FRAME_FORMATS
 from .frames import frame_fields, write_state_ply
 from .render import render_particles, save_png, write_gif
 

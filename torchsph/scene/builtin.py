@@ -15,33 +15,11 @@ import torch
 
 from ..errors import check_positive
 from ..simulator.config import SPHConfig
-from ..simulator.simulator import Simulator
-from ..sph.boundary import boundary_particles, box_wall_points, layers_to_fill_support
-from ..sph.prototype import prototype_mass
-from ..state import BoundaryParticles, ParticleState
+from ..state import BoundaryParticles
+from .assemble import Scene, assemble
 
-
-@dataclasses.dataclass
-class Scene:
-    """A configured scene: solver settings, initial state, boundary and domain box.
-
-    ``domain`` is the box bounded by the centres of the innermost wall particles (the
-    tank interior grown by half a spacing): a fluid particle whose centre leaves it has
-    passed through the wall and counts in ``particles_outside``.
-    """
-
-    name: str
-    config: SPHConfig
-    state: ParticleState
-    boundary: BoundaryParticles | None
-    domain: tuple[tuple[float, ...], tuple[float, ...]]
-    #: state hooks applied before each step of :meth:`Simulator.run` (emitters, sinks)
-    hooks: list = dataclasses.field(default_factory=list)
-
-    def simulator(self, **kwargs) -> Simulator:
-        sim = Simulator(self.config, self.boundary, self.domain, **kwargs)
-        sim.state_hooks = list(self.hooks)
-        return sim.to(self.state.positions.device)
+__all__ = ["SCENES", "Scene", "dam_break", "fluid_block", "hydrostatic_column", "make_scene", "pour", "stream",
+           "taylor_green", "taylor_green_velocity"]  # fmt: skip
 
 
 def fluid_block(lo, counts, spacing: float, dtype=torch.float32, device=None) -> torch.Tensor:
@@ -56,26 +34,6 @@ def fluid_block(lo, counts, spacing: float, dtype=torch.float32, device=None) ->
     axes = [float(lo[a]) + (torch.arange(int(c), dtype=torch.float64) + 0.5) * spacing for a, c in enumerate(counts)]
     grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(counts))
     return grid.to(dtype=dtype, device=device)
-
-
-def _scene(name, config, fluid_positions, tank, dtype, device, boundary_layers, obstacles=None, origin=None):
-    lo = tuple(0.0 for _ in tank) if origin is None else tuple(float(v) for v in origin)
-    hi = tuple(a + float(v) for a, v in zip(lo, tank))
-    if boundary_layers is None:
-        boundary_layers = layers_to_fill_support(config.spacing, config.support_radius)
-    walls = box_wall_points(lo, hi, config.spacing, layers=boundary_layers, dtype=torch.float64)
-    mass = prototype_mass(config.spacing, config.support_radius, config.dim, config.rest_density, config.density_kernel)
-    boundary = boundary_particles(
-        walls, config.support_radius, config.rest_density, volume=mass / config.rest_density
-    ).to(device=device, dtype=dtype)
-    if obstacles:  # BoundaryParticles of mesh obstacles (torchsph.scene.obstacles), with their own volumes
-        from .obstacles import concat_boundaries
-
-        boundary = concat_boundaries([boundary, *(o.to(device=device, dtype=dtype) for o in obstacles)])
-    state = ParticleState.from_positions(fluid_positions.to(dtype=dtype, device=device), mass)
-    half = 0.5 * config.spacing
-    domain = (tuple(v - half for v in lo), tuple(v + half for v in hi))
-    return Scene(name=name, config=config, state=state, boundary=boundary, domain=domain)
 
 
 def dam_break(
@@ -112,7 +70,7 @@ def dam_break(
             )
     config = SPHConfig(dim=dim, spacing=spacing, **config_overrides)
     block = fluid_block((0.0,) * dim, particles, spacing, dtype=torch.float64)
-    return _scene("dam_break", config, block, tank, dtype, device, boundary_layers)
+    return assemble("dam_break", config, block, tank, dtype=dtype, device=device, boundary_layers=boundary_layers)
 
 
 def hydrostatic_column(
@@ -137,7 +95,9 @@ def hydrostatic_column(
     tank = [c * spacing for c in particles]
     tank[1] *= 2.0
     block = fluid_block((0.0,) * dim, particles, spacing, dtype=torch.float64)
-    return _scene("hydrostatic_column", config, block, tuple(tank), dtype, device, boundary_layers)
+    return assemble(
+        "hydrostatic_column", config, block, tuple(tank), dtype=dtype, device=device, boundary_layers=boundary_layers
+    )
 
 
 SCENES = {"dam_break": dam_break, "hydrostatic_column": hydrostatic_column}
@@ -204,7 +164,9 @@ def pour(
     if lo[1] + particles[1] * spacing > tank[1]:
         raise ValueError(f"particles[1]={particles[1]} do not fit above the obstacle in a tank {tank[1]} m high")
     block = fluid_block(lo, particles, spacing, dtype=torch.float64)
-    return _scene("pour", config, block, tank, dtype, device, boundary_layers, obstacles=[solid])
+    return assemble(
+        "pour", config, block, tank, dtype=dtype, device=device, boundary_layers=boundary_layers, obstacles=[solid]
+    )
 
 
 def stream(
@@ -251,10 +213,10 @@ def stream(
     direction = [1.0] + [0.0] * (dim - 1)
     per_layer = len(nozzle_pattern(direction, nozzle_radius, spacing))
     capacity = per_layer * max(1, math.ceil(emit_time * speed / spacing))
-    scene = _scene("stream", config, torch.zeros(0, dim, dtype=torch.float64), tank, dtype, device, boundary_layers,
-                   obstacles=[solid])  # fmt: skip
-    mass = prototype_mass(spacing, config.support_radius, dim, config.rest_density, config.density_kernel)
-    state, slots = preallocate(scene.state, capacity, nozzle, mass=mass)
+    none = torch.zeros(0, dim, dtype=torch.float64)
+    scene = assemble("stream", config, none, tank, dtype=dtype, device=device, boundary_layers=boundary_layers,
+                     obstacles=[solid])  # fmt: skip
+    state, slots = preallocate(scene.state, capacity, nozzle, mass=config.particle_mass())
     emitter = NozzleEmitter(slots, nozzle, direction, speed, nozzle_radius, spacing, config.dt, end_time=emit_time)
     # emit the first layer now (idempotent: the hook at step 0 rewrites the same slots), so
     # the run starts with active particles to size its neighbour tables on
@@ -298,43 +260,11 @@ def taylor_green(
     box the PCISPH density error is measured against the mean density, so the pressure is
     signed with zero mean, as the analytic ``p = -rho U^2/4 (cos 2kx + cos 2ky)`` is.
 
-    Measured (40 x 40, dt 0.002 s, 3 iterations, without particle shifting): with
-    ``density_reference="mean"``, ``E / E_analytic`` = 1.002 at t = 0.02 s, 1.016 at t = 0.1 s (the Taylor–Green mode's
-    amplitude 0.921 against 0.924 analytic; the rest is particle noise, 1.4 % of ``E``), and
-    the pressure's standard deviation 270 Pa early against 250 Pa analytic. With the
-    free-surface default ``"rest"`` the energy fell to 13 % of ``E(0)`` at t = 0.1 s (85 %
-    analytic), with or without the clamp at p >= 0: the flow strains the (Lagrangian)
-    particle lattice, an area-preserving strain raises the SPH density sum (a lattice
-    strained to 0.8 dx x 1.25 dx: +1.5 %; the mean density reached 1017 kg/m^2) without any
-    compression, and measured against ``rho0`` that became a near-uniform pressure of
-    17 kPa (standard deviation 0.6 kPa) whose discrete gradient resisted the strain and
-    braked the vortex coherently (mode amplitude 0.35 against 0.92; particle noise 7 %). A
-    constant background pressure in the momentum equation (as in weakly compressible SPH)
-    makes that worse (1 kPa: 11 %, 5 kPa: 7 % of ``E(0)`` at t = 0.1 s).
-
-    Without particle shifting the lattice strain keeps growing (mean density 1125 kg/m^2,
-    closest pair 0.51 dx at t = 0.2 s), and with the default PCISPH ``delta`` (calibrated on
-    the unstrained lattice) the run blows up at about t = 0.22-0.26 s (measured again with
-    ``particle_shifting=0``: E / E_analytic = 1.024 at t = 0.2 s, 501 at t = 0.25 s; also
-    with 10 iterations, a 1 kPa background pressure or a transport-velocity shift; half the
-    ``delta`` stayed within 2.4 % to t = 0.3 s).
-
-    The scene therefore turns on the Fickian particle shifting (``particle_shifting=1.0``,
-    :mod:`torchsph.sph.shifting`; pass ``particle_shifting=0.0`` for the plain Lagrangian run).
-    Measured with it (40 x 40, float32, one thread, about 0.05 s per step;
-    ``python examples/taylor_green.py`` prints the same table): stable to t = 1 s
-    (500 steps) with E / E_analytic = 1.004 at t = 0.04 s, 1.047 at 0.2 s, 1.033 at 0.3 s,
-    1.042 at 0.6 s, 1.054 at 0.8 s, 1.065 at 1 s, and the Taylor–Green mode amplitude
-    0.989-1.005 of analytic throughout (the energy excess is particle noise, density
-    standard deviation 2.4-5.7 kg/m^2); the closest pair stays at 0.80-0.86 dx after
-    t = 0.14 s and the mean density at 1002-1003 kg/m^2. Caveat: the square lattice
-    rearranges once, around t = 0.1 s (closest pair 0.43 dx, a transient of particle noise:
-    E / E_analytic = 1.44 at t = 0.1 s, 1.07 at 0.14 s); the mode amplitude stays within
-    1 % through it. Stronger shifting is worse: ``particle_shifting`` 2 or 5 kept a noisy
-    arrangement (density standard deviation 25-33 kg/m^2, E / E_analytic 2.2-9 by t = 1 s,
-    mode amplitude still 0.92-0.99); 0.25 gave a larger transient (3.2 at t = 0.15 s), then
-    0.97 (these last figures were measured before the mean density's summation order was
-    changed, which moved the default run's figures by up to 0.05).
+    The scene also turns on Fickian particle shifting (``particle_shifting=1.0``,
+    :mod:`torchsph.sph.shifting`; ``particle_shifting=0.0`` gives the plain Lagrangian run,
+    which strains the lattice until the solve blows up near t = 0.22-0.26 s). Why both
+    settings are needed, and how close to the analytic decay the run stays, is measured in
+    ``docs/taylor_green.md`` (``python examples/taylor_green.py`` prints the table).
 
     Args:
         dim: must be 2 (the scene is 2D; the CLI needs ``--dim 2``).
@@ -364,10 +294,7 @@ def taylor_green(
     config = SPHConfig(dim=2, spacing=spacing, viscosity=viscosity, periodic=(True, True), **config_overrides)
     x = fluid_block((0.0, 0.0), (int(particles),) * 2, spacing, dtype=torch.float64)
     v = taylor_green_velocity(x, velocity, length=length)
-    mass = prototype_mass(spacing, config.support_radius, 2, config.rest_density, config.density_kernel)
-    state = ParticleState.from_positions(x.to(dtype=dtype, device=device), mass, v.to(dtype=dtype, device=device))
-    domain = ((0.0, 0.0), (float(length), float(length)))
-    return Scene(name="taylor_green", config=config, state=state, boundary=None, domain=domain)
+    return assemble("taylor_green", config, x, (float(length),) * 2, velocities=v, dtype=dtype, device=device)
 
 
 SCENES.update(taylor_green=taylor_green)

@@ -7,7 +7,7 @@ import math
 
 from ..errors import check_positive
 from ..sph.kernels import density_kernel
-from ..sph.prototype import lattice_neighbor_count
+from ..sph.prototype import lattice_neighbor_count, prototype_mass
 
 #: Default ratio support_radius / spacing per dimension. 2.0 in 3D (33 lattice neighbours,
 #: the common "4 particle radii"); 2.5 in 2D, since 2.0 would leave only 9.
@@ -160,6 +160,11 @@ class SPHConfig:
                 "particle_shifting needs a fully periodic box (periodic = all True): the shift has no free-surface "
                 f"or wall treatment and would push particles out of the fluid; got periodic={self.periodic!r}"
             )
+
+    def particle_mass(self) -> float:
+        """The fluid particle mass in kg (kg/m in 2D): the prototype lattice particle's, which makes a
+        full lattice at ``spacing`` have the rest density."""
+        return prototype_mass(self.spacing, self.support_radius, self.dim, self.rest_density, self.density_kernel)
 
     def replace(self, **changes) -> SPHConfig:
         return dataclasses.replace(self, **changes)

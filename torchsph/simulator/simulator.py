@@ -26,17 +26,16 @@ from ..sph.density import SPHDensity
 from ..sph.forces import Gravity, Viscosity
 from ..sph.integrate import SymplecticEuler
 from ..sph.pcisph import PCISPHPressure, lattice_gradient_moment, pcisph_delta
-from ..sph.prototype import prototype_mass
 from ..sph.shifting import ParticleShifting
 from ..state import BoundaryParticles, ParticleState
+from ..timing import NO_TIMER, StageTimer
 from ..vorticity import MultiLevelVorticity, enstrophy
 from .config import SPHConfig
 from .diagnostics import StepDiagnostics
-from .timer import StageTimer
 
 
 class Simulator(nn.Module):
-    """PCISPH simulator of DESIGN §1, composed of ``nn.Module`` blocks.
+    """PCISPH simulator (Solenthaler & Pajarola 2009), composed of ``nn.Module`` blocks.
 
     Blocks: ``density`` (:class:`SPHDensity`), ``forces`` (a ``ModuleList`` of
     non-pressure accelerations, gravity and viscosity first, then ``extra_forces``),
@@ -77,7 +76,7 @@ class Simulator(nn.Module):
         self.config = config
         h, dim = config.support_radius, config.dim
         if mass is None:
-            mass = prototype_mass(config.spacing, h, dim, config.rest_density, config.density_kernel)
+            mass = config.particle_mass()
         self.reference_mass = mass
         self.density = SPHDensity(h, dim, config.density_kernel)
         self.forces = nn.ModuleList(
@@ -198,43 +197,41 @@ class Simulator(nn.Module):
             dt=cfg.dt,
         )
 
-    def forward(self, state: ParticleState, timer: StageTimer | None = None) -> tuple[ParticleState, StepDiagnostics]:
-        """Advance ``state`` by one ``dt``; returns ``(new_state, diagnostics)``."""
-        if timer is not None:
-            timer.start()
-        fluid, solid = self._tables(state)
-        if timer is not None:
-            timer.mark("neighbors")
-        ctx = self.step_context(state, (fluid, solid))
-        rho = ctx.density
-        if timer is not None:
-            timer.mark("density")
-        acc_np = sum(force(ctx) for force in self.forces)
-        if timer is not None:
-            timer.mark("forces")
+    def forward(self, state: ParticleState, timer: StageTimer = NO_TIMER) -> tuple[ParticleState, StepDiagnostics]:
+        """Advance ``state`` by one ``dt``; returns ``(new_state, diagnostics)``.
+
+        ``timer``: a :class:`~torchsph.timing.StageTimer` to time the stages (benchmarks only:
+        it synchronises), or the default that times nothing.
+        """
+        with timer.stage("neighbors"):
+            fluid, solid = self._tables(state)
+        with timer.stage("density"):
+            ctx = self.step_context(state, (fluid, solid))
+            rho = ctx.density
+        with timer.stage("forces"):
+            acc_np = sum(force(ctx) for force in self.forces)
         vstate, vdiag = None, None
         if self.vorticity is not None:
             # A state without carried vorticity (the first step) starts an empty one; that
             # reads the number of scenes once. Later steps are free of host reads.
             vstate = state.vorticity if state.vorticity is not None else self.vorticity.initial_state(state)
-            acc_v, vstate, vdiag = self.vorticity(ctx, vstate, timer=timer)
+            with timer.stage():  # its sub-stages are laps: vorticity_p2g, ..., vorticity_force
+                acc_v, vstate, vdiag = self.vorticity(ctx, vstate, timer=timer)
             acc_np = acc_np + acc_v
-        pres = self.pressure(ctx, acc_np)
-        if timer is not None:
-            timer.mark("pressure")
-        new = self.integrator(state, acc_np + pres.acceleration)
-        if self.shifting is not None:  # before the periodic wrap of _enforce_domain
-            volumes = state.masses / rho
-            x_shifted = self.shifting(
-                new.positions, new.velocities, volumes, ctx.fluid_table, state.active, state.batch
-            )
-            new = new.replace(positions=x_shifted)
-        new, corrections = self._enforce_domain(new)
-        new = new.replace(step=state.step + 1, vorticity=vstate)
-        ens = enstrophy(ctx).detach() if self.track_enstrophy else rho.new_full((), float("nan"))
-        diag = self._diagnostics(new, pres, fluid, solid, rho, corrections, ens, vdiag)
-        if timer is not None:
-            timer.mark("integrate")
+        with timer.stage("pressure"):
+            pres = self.pressure(ctx, acc_np)
+        with timer.stage("integrate"):
+            new = self.integrator(state, acc_np + pres.acceleration)
+            if self.shifting is not None:  # before the periodic wrap of _enforce_domain
+                volumes = state.masses / rho
+                x_shifted = self.shifting(
+                    new.positions, new.velocities, volumes, ctx.fluid_table, state.active, state.batch
+                )
+                new = new.replace(positions=x_shifted)
+            new, corrections = self._enforce_domain(new)
+            new = new.replace(step=state.step + 1, vorticity=vstate)
+            ens = enstrophy(ctx).detach() if self.track_enstrophy else rho.new_full((), float("nan"))
+            diag = self._diagnostics(new, pres, fluid, solid, rho, corrections, ens, vdiag)
         return new, diag
 
     def _enforce_domain(self, st: ParticleState) -> tuple[ParticleState, torch.Tensor]:

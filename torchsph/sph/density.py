@@ -1,13 +1,14 @@
-"""SPH density summation with Akinci boundary contributions (DESIGN §1.2)."""
+"""SPH density summation with Akinci boundary contributions."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
 
-from ..spatial.pairs import squared_distances
 from ..spatial.table import NeighborTable
+from .context import pair_geometry
 from .kernels import density_kernel
+from .pairsum import density_sum
 
 
 class SPHDensity(nn.Module):
@@ -41,9 +42,8 @@ class SPHDensity(nn.Module):
         ``masses`` ``(N,)`` kg; the fluid table is fluid-vs-fluid (self included), the
         boundary table fluid-vs-boundary. Padding slots gather zero mass, so they add 0.
         """
-        r2 = squared_distances(positions, positions, fluid_table)
-        rho = (fluid_table.gather(masses) * self.kernel(r2, self.h, self.dim)).sum(1)
+        rho = density_sum(pair_geometry(positions, positions, fluid_table, self.h), masses, self.kernel)
         if boundary_table is not None:
-            rb2 = squared_distances(positions, boundary_positions, boundary_table)
-            rho = rho + (boundary_table.gather(boundary_mass) * self.kernel(rb2, self.h, self.dim)).sum(1)
+            pairs = pair_geometry(positions, boundary_positions, boundary_table, self.h)
+            rho = rho + density_sum(pairs, boundary_mass, self.kernel)
         return rho

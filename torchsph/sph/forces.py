@@ -1,4 +1,4 @@
-"""Non-pressure forces (DESIGN §1.4), as accelerations in m/s^2.
+"""Non-pressure forces, as accelerations in m/s^2.
 
 Every force block is an ``nn.Module`` whose ``forward(ctx: StepContext)`` returns an
 ``(N, dim)`` acceleration; the :class:`~torchsph.simulator.Simulator` sums them. User
@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from .context import StepContext
-from .kernels import viscosity_laplacian
+from .pairsum import viscosity_sum
 
 
 class Gravity(nn.Module):
@@ -43,9 +43,5 @@ class Viscosity(nn.Module):
     def forward(self, ctx: StepContext) -> torch.Tensor:
         st = ctx.state
         v = st.velocities
-        pairs = ctx.fluid_pairs
-        volume = st.masses / ctx.density  # per source; padding gathers 0
-        lap = viscosity_laplacian(pairs.r, self.h, self.dim)
-        dv = pairs.table.gather(v) - v[:, None, :]
-        acc = ((pairs.table.gather(volume) * lap)[..., None] * dv).sum(1)
+        acc = viscosity_sum(ctx.fluid_pairs, v, st.masses / ctx.density)
         return self.nu.to(v.dtype) * acc

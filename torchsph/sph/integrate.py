@@ -1,4 +1,4 @@
-"""Symplectic (semi-implicit) Euler integration (DESIGN §1.6)."""
+"""Symplectic (semi-implicit) Euler integration."""
 
 from __future__ import annotations
 

@@ -11,9 +11,9 @@ for a sum replaces its function body here, in one place, for every block that us
 * :func:`viscosity_sum` -- ``sum_j V_j (v_j - v_i) lap W(r_ij)`` (:class:`~torchsph.sph.forces.Viscosity`);
 * :func:`pressure_sum` -- ``-sum_j m_j (q_i + q_j) grad W_ij`` (PCISPH, fluid and boundary);
 * :func:`concentration_gradient_sum` -- Fickian shifting (:mod:`torchsph.sph.shifting`);
-* :func:`gradient_outer_sum`, :func:`gradient_moment_sum`, :func:`weighted_displacement_sum`, :func:`kernel_gradient_sum` --
-  the SPH velocity gradient and curl and the confinement's location vectors
-  (:mod:`torchsph.vorticity`).
+* :func:`gradient_outer_sum`, :func:`gradient_moment_sum`, :func:`weighted_displacement_sum`,
+  :func:`kernel_gradient_sum` -- the SPH velocity gradient and curl and the confinement's
+  location vectors (:mod:`torchsph.vorticity`).
 
 Units follow the inputs: positions in m, masses in kg, densities in kg/m^dim, ``h`` in m.
 Every sum is differentiable with respect to positions and the per-particle values, and

@@ -1,6 +1,6 @@
 """Predictive-corrective incompressible SPH pressure solver (Solenthaler & Pajarola 2009).
 
-One solve, with ``a_np`` the non-pressure acceleration of the step (DESIGN §1.5)::
+One solve, with ``a_np`` the non-pressure acceleration of the step::
 
     p = 0, a_p = 0
     repeat:
@@ -47,6 +47,7 @@ from ..state import scene_mean
 from .context import StepContext
 from .density import SPHDensity
 from .kernels import spiky_gradient
+from .pairsum import pressure_sum
 from .prototype import lattice_offsets
 
 
@@ -129,15 +130,12 @@ class PCISPHPressure(nn.Module):
         self.check_every = int(check_every)
         self.mean_reference = bool(mean_reference)
 
-    def _pressure_acceleration(self, ctx: StepContext, pressure, inv_rho_sq, mass_j, boundary_mass_j) -> torch.Tensor:
-        """``a_p`` for ``pressure``; the other arguments are per-step constants hoisted out of the loop."""
+    def _pressure_acceleration(self, ctx: StepContext, pressure, inv_rho_sq) -> torch.Tensor:
+        """``a_p`` for ``pressure`` (``inv_rho_sq``: ``1 / rho_i^2`` of the step, hoisted out of the loop)."""
         q = pressure * inv_rho_sq
-        pairs = ctx.fluid_pairs
-        coeff = mass_j * (q[:, None] + pairs.table.gather(q))
-        acc = -(coeff[..., None] * pairs.grad_w).sum(1)
+        acc = pressure_sum(ctx.fluid_pairs, q, ctx.state.masses, q)
         if ctx.boundary_pairs is not None:
-            coeff_b = boundary_mass_j * q[:, None]
-            acc = acc - (coeff_b[..., None] * ctx.boundary_pairs.grad_w).sum(1)
+            acc = acc + pressure_sum(ctx.boundary_pairs, q, ctx.boundary_mass)
         return self.alpha * acc
 
     def forward(self, ctx: StepContext, nonpressure_acceleration: torch.Tensor) -> PressureResult:
@@ -151,8 +149,6 @@ class PCISPHPressure(nn.Module):
         # blown up by its tiny density; compressed particles keep their own density.
         rho = ctx.density.clamp(min=rho0)
         inv_rho_sq = 1.0 / (rho * rho)
-        mass_j = ctx.fluid_table.gather(st.masses)
-        boundary_mass_j = None if ctx.boundary_pairs is None else ctx.boundary_table.gather(ctx.boundary_mass)
         pressure = torch.zeros_like(st.masses)
         acc_p = torch.zeros_like(x)
         err_mean = err_max = x.new_zeros(())
@@ -169,7 +165,7 @@ class PCISPHPressure(nn.Module):
                 pressure = torch.where(active, pressure + self.delta * err, torch.zeros_like(pressure))
             else:
                 pressure = torch.where(active, (pressure + self.delta * err).clamp(min=0.0), torch.zeros_like(pressure))
-            acc_p = self._pressure_acceleration(ctx, pressure, inv_rho_sq, mass_j, boundary_mass_j)
+            acc_p = self._pressure_acceleration(ctx, pressure, inv_rho_sq)
             compression = torch.where(active, err.clamp(min=0.0) / rho0, torch.zeros_like(err))
             err_mean = compression.sum() / n_active
             err_max = compression.max() if compression.numel() else err_mean

@@ -51,10 +51,12 @@ import torch
 from torch import nn
 
 from ..spatial.box import PeriodicBox
-from ..spatial.pairs import displacements, safe_norm
+from ..spatial.pairs import safe_norm
 from ..spatial.table import NeighborTable
 from ..state import scene_max
-from .kernels import spiky, spiky_gradient
+from .context import pair_geometry
+from .kernels import spiky
+from .pairsum import concentration_gradient_sum
 
 #: Lind et al. (2012) anti-clumping term ``1 + R (W_ij / W(dx))^n``.
 SHIFT_TENSILE_R = 0.2
@@ -97,15 +99,8 @@ class ParticleShifting(nn.Module):
     def concentration_gradient(self, x: torch.Tensor, volumes: torch.Tensor, table: NeighborTable) -> torch.Tensor:
         """``(N, dim)`` ``grad C_i`` in 1/m at positions ``x`` ``(N, dim)`` (m) with particle
         volumes ``volumes`` ``(N,)`` (m^dim), through ``table`` (distances recomputed from ``x``)."""
-        x_ij = displacements(x, x, table, self.box)
-        r = safe_norm(x_ij)
-        inside = table.mask & (r < self.h)
-        grad = spiky_gradient(x_ij, self.h, self.dim, r=r)
-        ratio = spiky(r, self.h, self.dim) / self.w_dx
-        ratio2 = ratio * ratio
-        weight = table.gather(volumes) * (1.0 + SHIFT_TENSILE_R * ratio2 * ratio2)
-        weight = torch.where(inside, weight, torch.zeros_like(weight))
-        return (weight[..., None] * grad).sum(1)
+        pairs = pair_geometry(x, x, table, self.h, self.box)
+        return concentration_gradient_sum(pairs, volumes, self.w_dx, SHIFT_TENSILE_R, SHIFT_TENSILE_N)
 
     def forward(
         self,

@@ -1,4 +1,5 @@
-"""Multi-level vorticity (Jang et al.; DESIGN §2), one concept of the method per module.
+"""Multi-level vorticity, one concept of the method per module (Jang, Blanco i Ribera, Bae and
+Noh, "Simulating SPH Fluid with Multi-Level Vorticity").
 
 * :mod:`.config` -- :class:`VorticityConfig`;
 * :mod:`.grid` -- the uniform grid levels and their trilinear stencil;

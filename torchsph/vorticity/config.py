@@ -1,4 +1,4 @@
-"""Settings of the multi-level vorticity method (DESIGN §2), validated with SI units."""
+"""Settings of the multi-level vorticity method, validated with SI units."""
 
 from __future__ import annotations
 
@@ -119,6 +119,26 @@ class VorticityConfig:
                 raise ValueError(f"vorticity {name} must be one of {allowed}, got {value!r}")
         if self.cell_headroom < 1.0:
             raise ValueError(f"cell_headroom must be >= 1, got {self.cell_headroom!r}")
+
+    @classmethod
+    def from_table(cls, table, where: str = "vorticity") -> VorticityConfig:
+        """A config from a TOML-style table (lists for tuples), as scene files, dataset specs
+        and the command line give it; unknown keys and bad values raise ``ValueError`` naming
+        ``<where>.<key>``."""
+        if not isinstance(table, dict):
+            raise ValueError(f"{where} must be a table of VorticityConfig fields, got {type(table).__name__}")
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(table) - set(names))
+        if unknown:
+            raise ValueError(f"unknown key {where}.{unknown[0]} (allowed keys of {where}: {', '.join(names)})")
+
+        def tuples(v):
+            return tuple(tuples(x) for x in v) if isinstance(v, list) else v
+
+        try:
+            return cls(**{k: tuples(v) for k, v in table.items()})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
 
     def intervals(self) -> tuple[int, ...]:
         """Refresh interval of each level in steps, finest first: ``ratio**k``."""

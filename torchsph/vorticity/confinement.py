@@ -1,4 +1,4 @@
-"""Vorticity-confinement accelerations (DESIGN §2, "Confinement").
+"""Vorticity-confinement accelerations.
 
 Two forms, selected by :attr:`VorticityConfig.form`; both return accelerations in m/s^2
 and both take the particles' per-level vorticity ``w^l`` (1/s, ``(N, 3)`` in 3D or the
@@ -21,6 +21,7 @@ import torch
 
 from ..spatial.pairs import safe_norm
 from ..sph.context import StepContext
+from ..sph.pairsum import kernel_gradient_sum, weighted_displacement_sum
 
 
 def safe_normalize(v: torch.Tensor) -> torch.Tensor:
@@ -46,16 +47,13 @@ def location_vector(ctx: StepContext, vorticity: torch.Tensor, form: str) -> tor
     """
     pairs = ctx.fluid_pairs
     mag = safe_norm(vorticity)  # (N,)
-    mag_j = pairs.table.gather(mag)  # (N, K); padding gives 0
     if form == "paper":
         # p_c - x_i = sum_j |w_j| (x_j - x_i) / sum_j |w_j|; x_ij = x_i - x_j.
-        total = mag_j.sum(1)
-        shift = -(mag_j[..., None] * pairs.x_ij).sum(1) / torch.where(total > 0, total, torch.ones_like(total))[:, None]
+        weighted, total = weighted_displacement_sum(pairs, mag)
+        shift = -weighted / torch.where(total > 0, total, torch.ones_like(total))[:, None]
         return safe_normalize(shift)
     if form == "splishsplash":
-        st = ctx.state
-        m_j = pairs.table.gather(st.masses)
-        eta = ((m_j * mag_j)[..., None] * pairs.grad_w).sum(1) / ctx.density[:, None]
+        eta = kernel_gradient_sum(pairs, ctx.state.masses * mag) / ctx.density[:, None]
         return safe_normalize(eta)
     raise ValueError(f"form must be 'paper' or 'splishsplash', got {form!r}")
 

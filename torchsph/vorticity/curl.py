@@ -1,4 +1,4 @@
-"""Curl by finite differences on a collocated grid (DESIGN §2, "Curl").
+"""Curl by finite differences on a collocated grid.
 
 Velocities sit at cell centres (:mod:`torchsph.vorticity.grid`). The derivative along an
 axis at a cell is the central difference ``(u[i+1] - u[i-1]) / (2 s)`` when both

@@ -1,4 +1,4 @@
-"""Deformation detection by per-cell PCA (DESIGN §2, "Deformation detection").
+"""Deformation detection by per-cell PCA.
 
 Per occupied cell of a level: ``Cov = sum_p (p - c)(p - c)^T`` over the particles in the
 cell about the cell centre ``c`` (a sum, as in the paper, so it also grows with the

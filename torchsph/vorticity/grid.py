@@ -1,4 +1,4 @@
-"""Uniform Eulerian grids of the multi-level method (DESIGN §2, "Grids").
+"""Uniform Eulerian grids of the multi-level method.
 
 Values live at **cell centres** (a collocated grid), not on the faces of a MAC grid:
 the paper's particle-to-grid average, its per-cell PCA and its trilinear transfer back to

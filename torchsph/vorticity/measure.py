@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 
 from ..sph.context import StepContext
+from ..sph.pairsum import gradient_moment_sum, gradient_outer_sum
 from .confinement import cross_with_vorticity
 
 #: A particle's gradient correction is used only where ``det(M)`` exceeds this; elsewhere
@@ -41,13 +42,11 @@ def sph_velocity_gradient(ctx: StepContext, corrected: bool = False) -> torch.Te
     """
     st, pairs = ctx.state, ctx.fluid_pairs
     v = st.velocities
-    volume = pairs.table.gather(st.masses / ctx.density)  # (N, K), zero weight on padding via grad_w
-    vg = volume[..., None] * pairs.grad_w  # (N, K, dim)
-    dv = pairs.table.gather(v) - v[:, None, :]
-    raw = (vg[..., :, None] * dv[..., None, :]).sum(1)  # (N, dim, dim): [a, c]
+    volume = st.masses / ctx.density
+    raw = gradient_outer_sum(pairs, volume, v)  # (N, dim, dim): [a, c]
     if not corrected:
         return raw
-    moment = (vg[..., :, None] * (-pairs.x_ij)[..., None, :]).sum(1)  # (N, dim, dim): [a, b]
+    moment = gradient_moment_sum(pairs, volume)  # (N, dim, dim): [a, b]
     eye = torch.eye(v.shape[1], dtype=v.dtype, device=v.device).expand_as(moment)
     ok = torch.linalg.det(moment) > MIN_CORRECTION_DETERMINANT
     safe = torch.where(ok[:, None, None], moment, eye)  # identity where M is near singular

@@ -1,4 +1,4 @@
-"""The multi-level vorticity block (DESIGN §2): grids, P2G, curl, PCA, G2P, confinement.
+"""The multi-level vorticity block: grids, P2G, curl, PCA, G2P, confinement.
 
 :class:`MultiLevelVorticity` is an ``nn.Module`` usable alone or composed into the
 :class:`~torchsph.Simulator` (``SPHConfig(vorticity=VorticityConfig(...))``). One call,
@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 from ..sph.context import StepContext
+from ..timing import NO_TIMER
 from .config import VorticityConfig
 from .confinement import confinement_acceleration
 from .curl import grid_curl
@@ -198,7 +199,7 @@ class MultiLevelVorticity(nn.Module):
         return torch.stack([max_speed * (self.dt * g.interval / g.cell_size) for g in self.grids])
 
     def refresh_level(
-        self, k: int, ctx: StepContext, held: LevelState, num_scenes: int, timer=None, stencil=None
+        self, k: int, ctx: StepContext, held: LevelState, num_scenes: int, timer=NO_TIMER, stencil=None
     ) -> tuple[LevelState, torch.Tensor]:
         """Recompute level ``k`` from the particles: P2G, curl, PCA, mask. Returns ``(state, overflow)``.
 
@@ -208,10 +209,10 @@ class MultiLevelVorticity(nn.Module):
         shape = (num_scenes,) + g.shape
         u, wsum = self.p2g(g, st.positions, st.velocities, st.active, st.batch, num_scenes, stencil)
         defined = wsum > 0
-        _mark(timer, "vorticity_p2g")
+        timer.lap("vorticity_p2g")
         curl = grid_curl(u.reshape(shape + (self.dim,)), defined.reshape(shape), g.cell_size, g.periodic)
         curl = curl.reshape(-1, self.components())
-        _mark(timer, "vorticity_curl")
+        timer.lap("vorticity_curl")
         cov, count = cell_covariance(g, st.positions, st.active, st.batch, num_scenes)
         eig = cell_eigenvalues(cov, count, self.capacities[k], self.config.eigen_solver)
         if held.sampled:
@@ -226,7 +227,7 @@ class MultiLevelVorticity(nn.Module):
         else:
             deformable = torch.zeros_like(eig.occupied)
         masked = torch.where(deformable[:, None], curl, torch.zeros_like(curl))
-        _mark(timer, "vorticity_pca")
+        timer.lap("vorticity_pca")
         new = LevelState(
             vorticity=masked,
             eigenvalues=eig.eigenvalues,
@@ -245,12 +246,12 @@ class MultiLevelVorticity(nn.Module):
         return (field[keys] * w[..., None]).sum(1)
 
     def forward(
-        self, ctx: StepContext, vstate: VorticityState, timer=None
+        self, ctx: StepContext, vstate: VorticityState, timer=NO_TIMER
     ) -> tuple[torch.Tensor, VorticityState, VorticityDiagnostics]:
         """One step: ``(acceleration (N, dim) m/s^2, new state, diagnostics)``.
 
-        ``timer`` (a :class:`~torchsph.simulator.StageTimer`, benchmarks only) records the
-        stages ``vorticity_p2g``, ``_curl``, ``_pca``, ``_g2p`` and ``_force``.
+        ``timer`` (a :class:`~torchsph.timing.StageTimer`, benchmarks only) records the
+        laps ``vorticity_p2g``, ``_curl``, ``_pca``, ``_g2p`` and ``_force``.
         """
         st = ctx.state
         levels, per_level, overflow = [], [], torch.zeros((), dtype=torch.bool, device=st.positions.device)
@@ -263,7 +264,7 @@ class MultiLevelVorticity(nn.Module):
                 overflow = overflow | over
             levels.append(lv)
             per_level.append(self.interpolate(lv.vorticity.to(st.positions.dtype), stencil))
-            _mark(timer, "vorticity_g2p")
+            timer.lap("vorticity_g2p")
         total = torch.stack(per_level).sum(0)
         acc = confinement_acceleration(
             ctx, per_level, self.eps, self.config.form, self.config.vorticity_floor, total=total
@@ -273,13 +274,8 @@ class MultiLevelVorticity(nn.Module):
             deformable_cells=torch.stack([lv.deformable_count for lv in levels]),
             overflow=overflow,
         )
-        _mark(timer, "vorticity_force")
+        timer.lap("vorticity_force")
         return acc, VorticityState(tuple(levels), total, vstate.num_scenes), diag
-
-
-def _mark(timer, name: str) -> None:
-    if timer is not None:
-        timer.mark(name)
 
 
 def particle_vorticity(state) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""Particle-to-grid scatter of velocities (DESIGN §2, "P2G").
+"""Particle-to-grid scatter of velocities.
 
 The cell velocity is a weighted average ``u_c = sum_i w_ic v_i / sum_i w_ic``. The paper
 writes the weight as ``d_i``, the particle's distance to the cell centre; read literally

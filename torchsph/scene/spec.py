@@ -1,0 +1,425 @@
+"""Scene files: a TOML format (and the same structure in Python) and SPlisHSPlasH JSON scenes.
+
+TOML layout (every section and key optional unless noted; SI units)::
+
+    name = "pour"            # scene name
+    dim = 3                  # 2 or 3
+    duration = 2.0           # simulated seconds (steps = duration / dt)
+
+    [domain]                 # the tank: box walls around [lo, lo + size]
+    lo = [0.0, 0.0, 0.0]
+    size = [0.6, 0.9, 0.6]   # required
+    boundary_layers = 1      # default: enough to fill the kernel support
+
+    [material]               # SPHConfig's rest_density and viscosity
+    rest_density = 1000.0    # kg/m^3
+    viscosity = 0.01         # kinematic, m^2/s
+
+    [solver]                 # any other field of torchsph.SPHConfig, e.g.
+    spacing = 0.02           # particle spacing, m (the one default that differs from SPHConfig's)
+    dt = 0.002               # s
+    support_radius = 0.04    # default: 2 (3D) / 2.5 (2D) spacings
+    pressure_iterations = 3
+    pressure_tolerance = 0.01   # optional: tolerance mode
+    gravity = [0.0, -9.81, 0.0]
+    density_kernel = "spiky"
+
+    [[fluid_blocks]]         # lattice blocks filling [lo, hi]
+    lo = [0.2, 0.4, 0.2]
+    hi = [0.4, 0.8, 0.4]
+    velocity = [0.0, 0.0, 0.0]
+
+    [[obstacles]]            # static meshes (3D) or circles (2D)
+    mesh = "default"         # a mesh file (relative to the scene file), "default" or "sphere"
+                             # ("circle" in 2D)
+    translation = [0.3, 0.13, 0.3]
+    scale = 0.12             # a number or 3 numbers (sphere / circle: the radius)
+    rotation = [0.0, 90.0, 0.0]   # Euler angles in degrees (x, then y, then z)
+
+    [[emitters]]             # nozzles feeding preallocated particles
+    position = [0.05, 0.4, 0.3]
+    direction = [1.0, 0.0, 0.0]
+    speed = 2.0              # m/s
+    radius = 0.04            # m
+    rate = 1300.0            # particles/s; default: a continuous jet at rest spacing
+    start_time = 0.0
+    end_time = 1.0           # default: duration
+    capacity = 2000          # default: rate * (end_time - start_time)
+
+    [[sinks]]                # boxes that remove particles
+    lo = [0.9, 0.0, 0.0]
+    hi = [1.0, 0.2, 0.5]
+
+    [vorticity]              # optional: multi-level vorticity confinement; any field of
+    levels = 3               # torchsph.vorticity.VorticityConfig (absent: plain PCISPH)
+    eps = [1.0, 0.15, 0.01]
+
+    [output]
+    frame_every = 10         # steps between frames
+    formats = ["npz", "ply"]
+    render_every = 1         # frames between renders (0: none)
+    tensorboard = true
+    checkpoint_every = 10    # frames between checkpoints (0: none)
+    surface_every = 0        # frames between surface meshes (3D; 0: none)
+
+Unknown keys and out-of-range values raise ``ValueError`` naming the key, e.g.
+``solver.dt must be finite and > 0``. :func:`read_splishsplash_json` maps a subset of the
+SPlisHSPlasH JSON format onto the same :class:`SceneSpec` and warns about the rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import check_positive
+from ..simulator.config import SPHConfig
+from ..vorticity.config import VorticityConfig
+
+
+def _vec(name, value, dim=None, positive=False):
+    try:
+        v = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a list of numbers, got {value!r}") from None
+    if dim is not None and len(v) != dim:
+        raise ValueError(f"{name} must have {dim} entries, got {len(v)}")
+    if not all(math.isfinite(x) for x in v) or (positive and not all(x > 0 for x in v)):
+        raise ValueError(f"{name} must be finite{' and > 0' if positive else ''}, got {value!r}")
+    return v
+
+
+@dataclasses.dataclass
+class Domain:
+    """The tank: box walls around ``[lo, lo + size]`` (m)."""
+
+    size: tuple[float, ...]
+    lo: tuple[float, ...] | None = None
+    boundary_layers: int | None = None
+
+    def check(self, dim):
+        self.size = _vec("size", self.size, dim, positive=True)
+        self.lo = (0.0,) * dim if self.lo is None else _vec("lo", self.lo, dim)
+        if self.boundary_layers is not None and (not isinstance(self.boundary_layers, int) or self.boundary_layers < 1):
+            raise ValueError(f"boundary_layers must be an integer >= 1, got {self.boundary_layers!r}")
+
+
+#: Keys of the ``[material]`` section: these :class:`SPHConfig` fields.
+MATERIAL_KEYS = ("rest_density", "viscosity")
+#: Keys of the ``[solver]`` section: every other :class:`SPHConfig` field (``dim`` and
+#: ``vorticity`` have their own places in the file).
+SOLVER_KEYS = tuple(f.name for f in dataclasses.fields(SPHConfig) if f.name not in (*MATERIAL_KEYS, "dim", "vorticity"))
+#: Where a scene file's default differs from :class:`SPHConfig`'s.
+SCENE_DEFAULTS = {"spacing": 0.02}
+_VECTOR_KEYS = ("gravity", "periodic")
+
+
+def _config_section(data, where: str, allowed: tuple[str, ...]) -> dict:
+    """The ``[solver]`` or ``[material]`` table as :class:`SPHConfig` keyword arguments."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} must be a table, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown key {where}.{unknown[0]} (allowed keys of {where}: {', '.join(allowed)})")
+    return {k: tuple(v) if k in _VECTOR_KEYS and isinstance(v, list) else v for k, v in data.items()}
+
+
+def scene_config(dim: int, solver: dict, material: dict, vorticity=None) -> SPHConfig:
+    """The :class:`SPHConfig` of a scene's ``[solver]`` and ``[material]`` tables (and its
+    ``[vorticity]``); an invalid value raises ``ValueError`` naming ``solver.key`` or
+    ``material.key``."""
+    kwargs = dict(SCENE_DEFAULTS) | _config_section(solver, "solver", SOLVER_KEYS)
+    kwargs |= _config_section(material, "material", MATERIAL_KEYS)
+    try:
+        return SPHConfig(dim=dim, vorticity=vorticity, **kwargs)
+    except ValueError as exc:
+        message = str(exc)
+        key = next((k for k in sorted(kwargs, key=len, reverse=True) if message.startswith(k)), None)
+        section = "material" if key in MATERIAL_KEYS else "solver"
+        raise ValueError(f"{section}.{message}" if key else f"solver: {message}") from None
+
+
+@dataclasses.dataclass
+class FluidBlock:
+    """A lattice block of fluid filling ``[lo, hi]`` (m) with an initial ``velocity`` (m/s)."""
+
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    velocity: tuple[float, ...] | None = None
+
+    def check(self, dim):
+        self.lo, self.hi = _vec("lo", self.lo, dim), _vec("hi", self.hi, dim)
+        if not all(h > low for low, h in zip(self.lo, self.hi)):
+            raise ValueError(f"hi must exceed lo on every axis, got lo={self.lo}, hi={self.hi}")
+        self.velocity = (0.0,) * dim if self.velocity is None else _vec("velocity", self.velocity, dim)
+
+
+@dataclasses.dataclass
+class Obstacle:
+    """A static obstacle: a mesh file, ``"default"`` (procedural blob), ``"sphere"`` or ``"circle"`` (2D)."""
+
+    mesh: str = "default"
+    translation: tuple[float, ...] | None = None
+    scale: float | tuple[float, ...] = 1.0
+    rotation: tuple[float, ...] | None = None
+
+    def check(self, dim):
+        if not isinstance(self.mesh, str) or not self.mesh:
+            raise ValueError(f"mesh must be a file path or one of default, sphere, circle; got {self.mesh!r}")
+        if dim == 2 and self.mesh != "circle":
+            raise ValueError(f"mesh must be 'circle' in 2D scenes, got {self.mesh!r}")
+        if dim == 3 and self.mesh == "circle":
+            raise ValueError("mesh 'circle' is for 2D scenes; use 'sphere' in 3D")
+        self.translation = (0.0,) * dim if self.translation is None else _vec("translation", self.translation, dim)
+        if isinstance(self.scale, list | tuple):
+            self.scale = _vec("scale", self.scale, 3, positive=True)
+        else:
+            check_positive("scale", self.scale)
+        if self.rotation is not None:
+            self.rotation = _vec("rotation", self.rotation, 3)
+
+
+@dataclasses.dataclass
+class Emitter:
+    """A nozzle emitter (see :class:`torchsph.scene.emitters.NozzleEmitter`)."""
+
+    position: tuple[float, ...]
+    direction: tuple[float, ...]
+    speed: float
+    radius: float = 0.0
+    rate: float | None = None
+    start_time: float = 0.0
+    end_time: float | None = None
+    capacity: int | None = None
+
+    def check(self, dim):
+        self.position = _vec("position", self.position, dim)
+        self.direction = _vec("direction", self.direction, dim)
+        if not any(self.direction):
+            raise ValueError("direction must be a non-zero vector")
+        check_positive("speed", self.speed)
+        check_positive("radius", self.radius, allow_zero=True)
+        if self.rate is not None:
+            check_positive("rate", self.rate)
+        check_positive("start_time", self.start_time, allow_zero=True)
+        if self.end_time is not None and not float(self.end_time) > float(self.start_time):
+            raise ValueError(f"end_time must exceed start_time ({self.start_time}), got {self.end_time!r}")
+        if self.capacity is not None and (not isinstance(self.capacity, int) or self.capacity < 1):
+            raise ValueError(f"capacity must be an integer >= 1, got {self.capacity!r}")
+
+
+@dataclasses.dataclass
+class Sink:
+    """A box ``[lo, hi]`` (m) that removes the particles entering it."""
+
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+    def check(self, dim):
+        self.lo, self.hi = _vec("lo", self.lo, dim), _vec("hi", self.hi, dim)
+        if not all(h > low for low, h in zip(self.lo, self.hi)):
+            raise ValueError(f"hi must exceed lo on every axis, got lo={self.lo}, hi={self.hi}")
+
+
+#: Frame file formats a run can write (:mod:`torchsph.io.recording`).
+FRAME_FORMATS = ("npz", "ply")
+
+
+@dataclasses.dataclass
+class Output:
+    """Output settings (see ``torchsph simulate --help``)."""
+
+    frame_every: int = 10
+    formats: tuple[str, ...] = ("npz", "ply")
+    render_every: int = 1
+    tensorboard: bool = True
+    checkpoint_every: int = 10
+    surface_every: int = 0
+
+    def check(self, dim):
+        for name, low in (("frame_every", 1), ("render_every", 0), ("checkpoint_every", 0), ("surface_every", 0)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+        self.formats = tuple(self.formats)
+        bad = [f for f in self.formats if f not in FRAME_FORMATS]
+        if bad or not self.formats:
+            raise ValueError(f"formats must be a non-empty list of {list(FRAME_FORMATS)}, got {list(self.formats)}")
+        if not isinstance(self.tensorboard, bool):
+            raise ValueError(f"tensorboard must be true or false, got {self.tensorboard!r}")
+
+
+_SECTIONS = {"domain": Domain, "output": Output}
+_LISTS = {"fluid_blocks": FluidBlock, "obstacles": Obstacle, "emitters": Emitter, "sinks": Sink}
+
+
+def _build(cls, data, where: str, dim: int):
+    """``cls(**data)`` with unknown keys and invalid values reported as ``where.key``."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} must be a table, got {type(data).__name__}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ValueError(f"unknown key {where}.{unknown[0]} (allowed keys of {where}: {', '.join(names)})")
+    required = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING]
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise ValueError(f"{where}.{missing[0]} is required")
+    obj = cls(**data)
+    try:
+        obj.check(dim)
+    except ValueError as exc:
+        raise ValueError(f"{where}.{exc}") from None
+    return obj
+
+
+@dataclasses.dataclass
+class SceneSpec:
+    """A scene as data; :meth:`build` makes the :class:`~torchsph.scene.builtin.Scene`.
+
+    The Python equivalent of a TOML scene file: ``SceneSpec.from_dict(tomllib.load(f))``
+    or construct it directly, e.g. ``SceneSpec(domain=Domain(size=(1, 1)), dim=2,
+    fluid_blocks=[FluidBlock(lo=(0, 0), hi=(0.3, 0.5))])`` (then call :meth:`validate`).
+    """
+
+    domain: Domain
+    name: str = "scene"
+    dim: int = 3
+    duration: float = 1.0
+    #: the solver settings (``[solver]``, ``[material]`` and ``[vorticity]`` of a file);
+    #: default: :class:`SPHConfig` for ``dim`` with :data:`SCENE_DEFAULTS`
+    config: SPHConfig | None = None
+    fluid_blocks: list[FluidBlock] = dataclasses.field(default_factory=list)
+    obstacles: list[Obstacle] = dataclasses.field(default_factory=list)
+    emitters: list[Emitter] = dataclasses.field(default_factory=list)
+    sinks: list[Sink] = dataclasses.field(default_factory=list)
+    output: Output = dataclasses.field(default_factory=Output)
+    base_dir: Path = Path(".")
+
+    @staticmethod
+    def from_dict(data: dict, base_dir=".") -> SceneSpec:
+        """Validate a parsed TOML document (see the module docstring); mesh paths resolve against ``base_dir``."""
+        top = {"name", "dim", "duration", "vorticity", "solver", "material", *_SECTIONS, *_LISTS}
+        unknown = sorted(set(data) - top)
+        if unknown:
+            raise ValueError(f"unknown key {unknown[0]} (allowed top-level keys: {', '.join(sorted(top))})")
+        dim = data.get("dim", 3)
+        if dim not in (2, 3) or isinstance(dim, bool):
+            raise ValueError(f"dim must be 2 or 3, got {dim!r}")
+        if "domain" not in data:
+            raise ValueError("domain is required (domain.size at least)")
+        kw = {name: _build(cls, data[name], name, dim) for name, cls in _SECTIONS.items() if name in data}
+        for name, cls in _LISTS.items():
+            items = data.get(name, [])
+            if not isinstance(items, list):
+                raise ValueError(f"{name} must be an array of tables ([[{name}]])")
+            kw[name] = [_build(cls, item, f"{name}[{i}]", dim) for i, item in enumerate(items)]
+        vorticity = VorticityConfig.from_table(data["vorticity"]) if "vorticity" in data else None
+        config = scene_config(dim, data.get("solver", {}), data.get("material", {}), vorticity)
+        spec = SceneSpec(
+            name=str(data.get("name", "scene")), dim=dim, duration=data.get("duration", 1.0), config=config,
+            base_dir=Path(base_dir), **kw,
+        )  # fmt: skip
+        spec.validate()
+        return spec
+
+    def validate(self) -> None:
+        """Check the whole spec (values and cross-section consistency); raises ``ValueError`` naming the key."""
+        if self.dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3, got {self.dim!r}")
+        if self.config is None:
+            self.config = scene_config(self.dim, {}, {})
+        if not isinstance(self.config, SPHConfig) or self.config.dim != self.dim:
+            raise ValueError(f"config must be an SPHConfig with dim {self.dim}, got {self.config!r}")
+        check_positive("duration", self.duration)
+        for name in _SECTIONS:
+            try:
+                getattr(self, name).check(self.dim)
+            except ValueError as exc:
+                raise ValueError(f"{name}.{exc}") from None
+        for name in _LISTS:
+            for i, item in enumerate(getattr(self, name)):
+                try:
+                    item.check(self.dim)
+                except ValueError as exc:
+                    raise ValueError(f"{name}[{i}].{exc}") from None
+        if not self.fluid_blocks and not self.emitters:
+            raise ValueError("the scene has no fluid: add fluid_blocks or emitters")
+        lo = np.asarray(self.domain.lo)
+        hi = lo + np.asarray(self.domain.size)
+        for i, b in enumerate(self.fluid_blocks):
+            if np.any(np.asarray(b.lo) < lo - 1e-9) or np.any(np.asarray(b.hi) > hi + 1e-9):
+                raise ValueError(f"fluid_blocks[{i}] {b.lo}..{b.hi} is not inside the domain {tuple(lo)}..{tuple(hi)}")
+        for i, e in enumerate(self.emitters):
+            if np.any(np.asarray(e.position) < lo) or np.any(np.asarray(e.position) > hi):
+                raise ValueError(f"emitters[{i}].position {e.position} is not inside the domain")
+
+    @property
+    def steps(self) -> int:
+        return max(1, round(self.duration / self.config.dt))
+
+    def _obstacle(self, ob: Obstacle, config):
+        from .obstacles import circle_boundary, default_obstacle, obstacle_boundary
+
+        h, rho0, kernel = config.support_radius, config.rest_density, config.density_kernel
+        if ob.mesh == "circle":
+            radius = ob.scale if not isinstance(ob.scale, tuple) else ob.scale[0]
+            return circle_boundary(ob.translation, radius, config.spacing, h, rho0, kernel=kernel)
+        if ob.mesh == "default":
+            mesh = default_obstacle()
+        elif ob.mesh == "sphere":
+            import trimesh
+
+            mesh = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+        else:
+            path = Path(ob.mesh)
+            mesh = path if path.is_absolute() else self.base_dir / path
+        return obstacle_boundary(
+            mesh, config.spacing, h, rho0, translation=ob.translation, scale=ob.scale, rotation=ob.rotation,
+            kernel=kernel,
+        )  # fmt: skip
+
+    def build(self, dtype=torch.float32, device="cpu"):
+        """The :class:`~torchsph.scene.builtin.Scene`; fluid closer than 0.75 spacing to an obstacle is left out."""
+        from .assemble import assemble
+        from .builtin import fluid_block
+        from .emitters import NozzleEmitter, SinkBox, nozzle_pattern, preallocate
+        from .obstacles import clear_of
+
+        self.validate()
+        config = self.config
+        sp = config.spacing
+        parts, velocities = [], []
+        for b in self.fluid_blocks:
+            counts = [max(1, round((h - low) / sp)) for low, h in zip(b.lo, b.hi)]
+            block = fluid_block(b.lo, counts, sp, dtype=torch.float64)
+            parts.append(block)
+            velocities.append(torch.tensor(b.velocity, dtype=torch.float64).expand_as(block))
+        fluid = torch.cat(parts) if parts else torch.zeros(0, self.dim, dtype=torch.float64)
+        vel = torch.cat(velocities) if velocities else torch.zeros_like(fluid)
+        solids = [self._obstacle(ob, config) for ob in self.obstacles]
+        if solids:
+            keep = clear_of(fluid, torch.cat([s.positions for s in solids]), 0.75 * sp)
+            fluid, vel = fluid[keep], vel[keep]
+        d = self.domain
+        scene = assemble(self.name, config, fluid, d.size, lo=d.lo, velocities=vel, boundary_layers=d.boundary_layers,
+                         obstacles=solids, dtype=dtype, device=device)  # fmt: skip
+        state = scene.state
+        hooks = []
+        mass = config.particle_mass()
+        for e in self.emitters:
+            end = self.duration if e.end_time is None else e.end_time
+            per_layer = len(nozzle_pattern(e.direction, e.radius, sp))
+            rate = per_layer * e.speed / sp if e.rate is None else e.rate
+            capacity = e.capacity or max(per_layer, math.ceil(rate * (end - e.start_time)))
+            state, slots = preallocate(state, capacity, e.position, mass=mass)
+            emitter = NozzleEmitter(slots, e.position, e.direction, e.speed, e.radius, sp, config.dt, rate=e.rate,
+                                    start_time=e.start_time, end_time=end)  # fmt: skip
+            hooks.append(emitter)
+            state = emitter(state)  # idempotent with the run's first hook call; gives the run active particles
+        hooks += [SinkBox(s.lo, s.hi) for s in self.sinks]
+        return dataclasses.replace(scene, state=state, hooks=hooks)
