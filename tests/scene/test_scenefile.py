@@ -11,7 +11,7 @@ from torchsph.cli import main
 from torchsph.scene.emitters import NozzleEmitter, SinkBox
 from torchsph.scene.file import Domain, FluidBlock, SceneSpec, load_scene_file, read_splishsplash_json, tomllib
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "scenes"
 
 SMALL = """
 name = "tiny"

@@ -17,7 +17,7 @@ from torchsph.data.formats import read_gns, read_lagrangebench
 from torchsph.data.simulate import BatchRun, solver_config
 from torchsph.data.spec import load_spec, parse_spec, periodic_axes
 
-DATASETS = Path(__file__).resolve().parents[1] / "datasets"
+DATASETS = Path(__file__).resolve().parents[2] / "datasets"
 SPEC = DATASETS / "taylor_green_2d.toml"
 
 TGV = {

@@ -239,7 +239,7 @@ def test_out_folder_of_another_spec_is_refused(tiny, reference, capsys):
     assert "holds shards of another spec" in capsys.readouterr().err
 
 
-DATASETS = Path(__file__).resolve().parents[1] / "datasets"
+DATASETS = Path(__file__).resolve().parents[2] / "datasets"
 
 
 @pytest.mark.parametrize(
