@@ -55,6 +55,17 @@ def test_flags_and_set_reach_the_config(tmp_path, capsys):
     assert rc == 2 and "applies to scene files" in capsys.readouterr().err
 
 
+def test_a_command_leaves_the_thread_count_as_it_found_it(capsys):
+    import torch
+
+    before = torch.get_num_threads()
+    assert before != 1  # the suite runs with 2 threads (conftest)
+    rc = main(["bench", "--scene", "dam_break", "--dim", "2", "--particles", "4x4", "--steps", "1", "--warmup", "0",
+               "--threads", "1", "--json"])  # fmt: skip
+    assert rc == 0 and json.loads(capsys.readouterr().out)["threads"] == 1
+    assert torch.get_num_threads() == before
+
+
 def test_bad_cli_value_is_a_clear_error(capsys, tmp_path):
     rc = main(["simulate", "dam_break", "--dim", "2", "--dt", "-1", "--steps", "1", "--out", str(tmp_path)])
     assert rc == 2

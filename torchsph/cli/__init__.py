@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+import torch
+
 from . import bench, generate, info, simulate
 
 COMMANDS = (simulate, bench, generate, info)
@@ -19,12 +21,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run one command; returns its exit code (2 with a one-line error for bad input).
+
+    Called in-process (tests, notebooks), it leaves torch's thread count as it found it.
+    """
     args = build_parser().parse_args(argv)
+    threads = torch.get_num_threads()
     try:
         return args.fn(args)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if torch.get_num_threads() != threads:
+            torch.set_num_threads(threads)
 
 
 if __name__ == "__main__":
