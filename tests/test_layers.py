@@ -118,3 +118,20 @@ def test_the_check_sees_a_planted_upward_import(tmp_path):
     tree = ast.parse("from ..cli import main\n")
     mods = {"torchsph.sph.density": (tree, False), "torchsph.cli": (ast.parse(""), True)}
     assert _imports("torchsph.sph.density", tree, False, mods) == {"torchsph.cli"}
+
+
+def test_old_flat_import_paths_still_work_and_name_the_new_path():
+    import importlib
+    import sys
+    import warnings
+
+    from torchsph._compat import MOVED
+
+    for old, new in MOVED.items():
+        sys.modules.pop(old, None)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            module = importlib.import_module(old)
+        assert module is importlib.import_module(new), old
+        assert any(new in str(w.message) and issubclass(w.category, DeprecationWarning) for w in caught), old
+    from torchsph.neighbors import find_neighbors  # noqa: F401  (the most used old path)
