@@ -56,3 +56,23 @@ def test_divergence_is_a_status_with_the_last_good_state():
     result = run(sim, scene.state, 20, frame_every=5, on_frame=[seen.append])
     assert result.status == "diverged" and result.exception is not None and "density_error_max" in result.error
     assert result.state.step == scene.state.step and not seen and result.record.history == []
+
+
+def test_a_run_that_needed_wall_projections_or_lost_its_fluid_is_degraded():
+    from torchsph.scene.emitters import SinkBox
+
+    scene, sim = _small()
+    calm = run(sim, scene.state, 10, frame_every=5)
+    assert calm.status == "ok" and calm.findings == []
+    # thrown at the floor at 10 m/s: some particles pass the wall layer and are projected back
+    scene, sim = _small()
+    falling = scene.state.replace(velocities=torch.tensor([0.0, -10.0]).expand_as(scene.state.velocities).clone())
+    hit = run(sim, falling, 20, frame_every=5)
+    assert hit.status == "degraded" and hit.record.totals["wall_corrections"] > 0
+    assert any("projections back into the domain" in f and "step 5" in f for f in hit.findings)
+    assert any("maximum density error" in f for f in hit.findings)
+    scene, sim = _small()
+    sim.state_hooks = [SinkBox((-1.0, -1.0), (5.0, 5.0))]  # a sink over the whole tank
+    drained = run(sim, scene.state, 10, frame_every=5)
+    assert drained.status == "degraded"
+    assert drained.findings == ["no active fluid particle left at step 10 (sinks removed it all)"]

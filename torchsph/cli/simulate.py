@@ -108,6 +108,7 @@ def cmd_simulate(args) -> int:
         "scene": scene.name,
         "status": result.status,
         "error": result.error,
+        "findings": result.findings,
         "particles": scene.state.num_particles,
         "boundary_particles": 0 if scene.boundary is None else scene.boundary.num_particles,
         "steps": args.steps,
@@ -134,10 +135,12 @@ def cmd_simulate(args) -> int:
     print(f"wrote {len(history)} frames to {recorder.frames_dir} and {out / 'summary.json'}")
     if animation is not None:
         print(f"animation: {animation}")
-    if result.status != "ok":
+    if result.status == "diverged":
         print(f"error: {result.error}", file=sys.stderr)
         return 2
-    return 0
+    for finding in result.findings:
+        print(f"warning: degraded run: {finding}", file=sys.stderr)
+    return 3 if result.findings and args.strict else 0
 
 
 def register(sub) -> None:
@@ -156,6 +159,11 @@ def register(sub) -> None:
     p.add_argument("--tensorboard-mesh-every", type=int, default=5, help="frames between point clouds")
     p.add_argument("--checkpoint-every", type=int, default=None, help="frames per checkpoint (0: none, default 10)")
     p.add_argument("--resume", action="store_true", help="continue from <out>/checkpoint.pt up to --steps")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit 3 when the run is degraded (wall projections, density error, no fluid)",
+    )
     p.add_argument("--surface-every", type=int, default=None, help="frames per surface mesh (3D; 0: none, default)")
     p.add_argument("--surface-resolution", type=int, default=128, help="marching-cubes nodes along the longest axis")
     add_scene_args(p)

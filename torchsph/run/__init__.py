@@ -1,6 +1,15 @@
 """The one checked run loop (:func:`run`): what the command line, dataset generation and the
 examples use to advance a simulation with frames, history, checkpoints and a progress bar."""
 
-from .loop import Frame, RunRecord, RunResult, frame_record, load_run_checkpoint, run, save_run_checkpoint
+from .loop import Frame, RunRecord, RunResult, assess, frame_record, load_run_checkpoint, run, save_run_checkpoint
 
-__all__ = ["Frame", "RunRecord", "save_run_checkpoint", "RunResult", "frame_record", "load_run_checkpoint", "run"]
+__all__ = [
+    "Frame",
+    "RunRecord",
+    "RunResult",
+    "assess",
+    "frame_record",
+    "load_run_checkpoint",
+    "run",
+    "save_run_checkpoint",
+]

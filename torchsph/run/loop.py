@@ -14,7 +14,11 @@ vorticity-level CFL and raises :class:`~torchsph.errors.SimulationDiverged`). Af
 4. advances the progress bar.
 
 A divergence ends the run with ``status="diverged"`` and the error; nothing after the last
-good frame is recorded. :func:`load_run_checkpoint` restores a run to continue it exactly.
+good frame is recorded. A run that finished but needed help or lost its fluid ends with
+``status="degraded"`` and one line per finding in ``RunResult.findings`` (:func:`assess`):
+particles projected back into the domain (they had passed a wall), a maximum density error
+above ``degraded_density_error``, or no active fluid left (sinks removed it all).
+:func:`load_run_checkpoint` restores a run to continue it exactly.
 """
 
 from __future__ import annotations
@@ -80,9 +84,10 @@ class RunResult:
 
     Attributes:
         state: the state after the last good frame (the start state if none).
-        status: ``"ok"`` or ``"diverged"``.
+        status: ``"ok"``, ``"degraded"`` (see :func:`assess`) or ``"diverged"``.
         error: the divergence message, or ``None``.
         exception: the :class:`~torchsph.errors.SimulationDiverged` raised, or ``None``.
+        findings: what made the run degraded, one sentence each (empty when ``"ok"``).
         record: the run's :class:`RunRecord` (including any resumed history).
         steps: steps advanced by this call.
         wall_time_s: wall-clock seconds of this call.
@@ -95,6 +100,43 @@ class RunResult:
     steps: int
     wall_time_s: float
     exception: SimulationDiverged | None = None
+    findings: list[str] = dataclasses.field(default_factory=list)
+
+
+#: Default ``degraded_density_error`` of :func:`run`: a step whose maximum compression exceeds
+#: this fraction of the rest density makes the run degraded (divergence is
+#: ``SPHConfig.divergence_density_error``).
+DEGRADED_DENSITY_ERROR = 0.2
+
+
+def assess(
+    record: RunRecord, state: ParticleState, degraded_density_error: float = DEGRADED_DENSITY_ERROR
+) -> list[str]:
+    """What went wrong in a finished run, one sentence each with the step and the count.
+
+    Args:
+        record: the run's record (its history over every frame, resumed ones included).
+        state: the final state.
+        degraded_density_error: the density-error threshold (fraction of rho0).
+    """
+    findings = []
+    corrected = [h for h in record.history if h.get("wall_corrections", 0) > 0]
+    if corrected:
+        total = sum(int(h["wall_corrections"]) for h in corrected)
+        findings.append(
+            f"{total} particle projections back into the domain (particles that passed a wall), first in the frame "
+            f"ending at step {corrected[0]['step']}"
+        )
+    dense = [h for h in record.history if h.get("density_error_max", 0.0) > degraded_density_error]
+    if dense:
+        worst = max(dense, key=lambda h: h["density_error_max"])
+        findings.append(
+            f"maximum density error {worst['density_error_max']:.3g} > {degraded_density_error:g} of rho0 in "
+            f"{len(dense)} frames, worst in the frame ending at step {worst['step']}"
+        )
+    if state.num_particles and not bool(state.active.any()):
+        findings.append(f"no active fluid particle left at step {state.step} (sinks removed it all)")
+    return findings
 
 
 def frame_record(stacked: dict[str, torch.Tensor], state: ParticleState, dt: float) -> dict:
@@ -154,6 +196,7 @@ def run(
     checkpoint_extra: dict | None = None,
     progress: bool = False,
     total_steps: int | None = None,
+    degraded_density_error: float = DEGRADED_DENSITY_ERROR,
 ) -> RunResult:
     """Advance ``state`` by ``steps`` steps in frames of ``frame_every`` steps (module docstring).
 
@@ -169,6 +212,7 @@ def run(
         checkpoint_extra: further data stored in each checkpoint (e.g. the scene name).
         progress: show a progress bar on stderr.
         total_steps: the run's full length for the progress bar (default ``state.step + steps``).
+        degraded_density_error: see :func:`assess`.
     """
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
@@ -204,7 +248,10 @@ def run(
         final = sim.run(state, steps, check_every=frame_every, callback=after_chunk)
     except SimulationDiverged as exc:  # raised by the checks, or by an on_frame callback
         status, error, exception, final = "diverged", str(exc), exc, current["state"]
-    if checkpoint is not None and status == "ok":
+    if checkpoint is not None and status != "diverged":
         save_run_checkpoint(checkpoint, final, sim, record, extra)
+    findings = [] if status == "diverged" else assess(record, final, degraded_density_error)
+    if findings:
+        status = "degraded"
     done = final.step - state.step
-    return RunResult(final, status, error, record, done, time.perf_counter() - t0, exception)
+    return RunResult(final, status, error, record, done, time.perf_counter() - t0, exception, findings)
