@@ -169,8 +169,11 @@ def test_monitor_logs_per_level_diagnostics_generically(tmp_path):
 
 
 def test_checkpoint_round_trips_dataclass_state_with_weights_only(tmp_path):
+    from torchsph.vorticity.multilevel import LevelState, VorticityState
+
     st = _state(3)
-    carried = BoundaryParticles(positions=torch.rand(4, 3), mass=torch.rand(4))  # stands in for VorticityState
+    level = LevelState(torch.rand(4, 3), torch.rand(4, 3), torch.rand(4) > 0.5, torch.tensor(4), torch.tensor(2), True)
+    carried = VorticityState(levels=(level,), particle_vorticity=torch.rand(3, 3), num_scenes=1)
     st = st.replace(step=17, vorticity=carried)
     path = save_checkpoint(tmp_path / "c.pt", st, extra={"history": [{"a": 1.0}]})
     torch.load(path, weights_only=True)  # plain containers only
@@ -178,13 +181,31 @@ def test_checkpoint_round_trips_dataclass_state_with_weights_only(tmp_path):
     assert back.step == 17 and extra == {"history": [{"a": 1.0}]}
     for name in ("positions", "velocities", "masses", "particle_type", "active"):
         assert torch.equal(getattr(back, name), getattr(st, name)), name
-    assert isinstance(back.vorticity, BoundaryParticles) and torch.equal(back.vorticity.mass, carried.mass)
+    assert isinstance(back.vorticity, VorticityState) and back.vorticity.levels[0].sampled
+    assert torch.equal(back.vorticity.levels[0].eigenvalues, level.eigenvalues)
+    assert torch.equal(back.vorticity.particle_vorticity, carried.particle_vorticity)
     assert decode_object(encode_object([carried, {"k": (1, 2)}]))[1] == {"k": (1, 2)}
     with pytest.raises(FileNotFoundError, match="no checkpoint at"):
         load_checkpoint(tmp_path / "missing.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="junk.pt is not a readable torchsph checkpoint"):
         load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_a_checkpoint_that_names_another_callable_runs_nothing(tmp_path):
+    """The exploit of a checkpoint naming ``os.system`` through a torchsph module: refused, nothing run."""
+    marker = tmp_path / "pwned"
+    path = save_checkpoint(tmp_path / "c.pt", _state(3))
+    data = torch.load(path, weights_only=True)
+    for name in ("torchsph.io.checkpoint:os.system", "torchsph.checkpoint:os.system", "os:system",
+                 "torchsph.state:ParticleState"):  # fmt: skip
+        data["vorticity"] = {"__dataclass__": name, "fields": {"command": f"touch {marker}"}}
+        torch.save(data, path)
+        with pytest.raises(ValueError, match="not a checkpointable torchsph class"):
+            load_checkpoint(path)
+        assert not marker.exists()
+    with pytest.raises(TypeError, match="cannot be checkpointed"):
+        encode_object(BoundaryParticles(positions=torch.rand(4, 3), mass=torch.rand(4)))
 
 
 @pytest.mark.parametrize("vorticity", ["none", "multilevel"])

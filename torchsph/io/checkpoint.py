@@ -14,7 +14,6 @@ it loads with ``torch.load(path, weights_only=True)`` (no pickled classes):
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import os
 from pathlib import Path
 
@@ -26,12 +25,29 @@ FORMAT_VERSION = 1
 _STATE_TENSORS = ("positions", "velocities", "masses", "particle_type", "active", "batch")
 
 
+def _allowed_classes() -> dict[str, type]:
+    """The only classes a checkpoint may name, by their recorded ``module:name``.
+
+    Decoding constructs nothing else: a file naming any other path (``os:system``, a function
+    reachable through a torchsph module, ...) is refused before anything is called. Paths of
+    the flat 0.1 layout are accepted for the same classes.
+    """
+    from ..vorticity.multilevel import LevelState, VorticityState
+
+    classes = {}
+    for cls in (LevelState, VorticityState):
+        classes[f"{cls.__module__}:{cls.__qualname__}"] = cls
+        classes[f"torchsph.vorticity:{cls.__qualname__}"] = cls
+    return classes
+
+
 def encode_object(obj):
-    """Encode dataclasses (by module and name, ``torchsph`` classes only) into plain dicts, recursively."""
+    """Encode the checkpointable dataclasses (:func:`_allowed_classes`) into plain dicts, recursively."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         cls = type(obj)
-        if not cls.__module__.startswith("torchsph"):
-            raise TypeError(f"only torchsph dataclasses can be checkpointed, got {cls.__module__}.{cls.__qualname__}")
+        name = f"{cls.__module__}:{cls.__qualname__}"
+        if _allowed_classes().get(name) is not cls:
+            raise TypeError(f"{name} cannot be checkpointed (allowed: {sorted(_allowed_classes())})")
         fields = {f.name: encode_object(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
         return {"__dataclass__": f"{cls.__module__}:{cls.__qualname__}", "fields": fields}
     if isinstance(obj, dict):
@@ -46,13 +62,17 @@ def encode_object(obj):
 def decode_object(data):
     """Inverse of :func:`encode_object`."""
     if isinstance(data, dict) and "__dataclass__" in data:
-        module, _, name = data["__dataclass__"].partition(":")
-        if not module.startswith("torchsph"):
-            raise ValueError(f"checkpoint names a class outside torchsph: {data['__dataclass__']!r}")
-        cls = importlib.import_module(module)
-        for part in name.split("."):
-            cls = getattr(cls, part)
-        return cls(**{k: decode_object(v) for k, v in data["fields"].items()})
+        cls = _allowed_classes().get(data["__dataclass__"])
+        if cls is None:
+            raise ValueError(
+                f"checkpoint names {data['__dataclass__']!r}, which is not a checkpointable torchsph class "
+                f"(allowed: {sorted(set(_allowed_classes()))}); refusing to load it"
+            )
+        fields = data.get("fields")
+        names = {f.name for f in dataclasses.fields(cls) if f.init}
+        if not isinstance(fields, dict) or set(fields) - names:
+            raise ValueError(f"checkpoint entry for {data['__dataclass__']} has fields other than {sorted(names)}")
+        return cls(**{k: decode_object(v) for k, v in fields.items()})
     if isinstance(data, dict):
         return {k: decode_object(v) for k, v in data.items()}
     if isinstance(data, list | tuple):
