@@ -152,3 +152,35 @@ def test_atomic_path_keeps_old_file_on_error(tmp_path):
         raise RuntimeError("crash")
     assert target.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.npz"]
+
+
+class _RunsCode:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_crafted_gns_npz_runs_no_code(tmp_path):
+    """A ``train.npz`` whose object array pickles a callable is refused, and nothing runs;
+    ``trusted=True`` is the documented opt-in to numpy's full loader."""
+    import numpy as np
+
+    marker = tmp_path / "pwned"
+    arr = np.empty(1, dtype=object)
+    arr[0] = (_RunsCode(marker), np.zeros(3, dtype=np.int64))
+    np.savez(tmp_path / "train.npz", gns_data=arr)
+    with pytest.raises(ValueError, match="refusing to load"):
+        formats.read_gns(tmp_path / "train.npz")
+    assert not marker.exists()
+    # a genuine file written by numpy's own savez (as the GNS tools write them) still reads
+    good = np.empty(1, dtype=object)
+    good[0] = (np.random.rand(4, 3, 2).astype(np.float32), np.full(3, 5, dtype=np.int64))
+    np.savez(tmp_path / "good.npz", gns_data=good)
+    (pos, typ), = formats.read_gns(tmp_path / "good.npz")
+    assert pos.shape == (4, 3, 2) and np.array_equal(pos, good[0][0]) and typ.tolist() == [5, 5, 5]
+    (pos2, _), = formats.read_gns(tmp_path / "good.npz", trusted=True)
+    assert np.array_equal(pos2, pos)

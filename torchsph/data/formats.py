@@ -17,6 +17,8 @@ All writers are atomic and byte-deterministic (same arrays -> same file bytes).
 from __future__ import annotations
 
 import os
+import pickle
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -83,15 +85,70 @@ def write_gns(path: str | os.PathLike, trajectories) -> None:
     write_npz(path, {GNS_KEY: arr})
 
 
-def read_gns(path: str | os.PathLike) -> list[tuple[np.ndarray, np.ndarray]]:
+class _ArrayUnpickler(pickle.Unpickler):
+    """Unpickles numpy arrays and scalars, tuples and lists only: GNS object arrays hold nothing else, and
+    any other global a crafted file names (``os.system``, ...) is refused, never called."""
+
+    ALLOWED = {
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+    }
+
+    def find_class(self, module, name):
+        if (module, name) in self.ALLOWED:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a dataset file")
+
+
+def _load_npz_safely(path) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` with object arrays parsed by :class:`_ArrayUnpickler`."""
+    out = {}
+    with zipfile.ZipFile(path) as zf:
+        for member in zf.namelist():
+            if not member.endswith(".npy"):
+                continue
+            with zf.open(member) as f:
+                version = np.lib.format.read_magic(f)
+                read_header = (
+                    np.lib.format.read_array_header_1_0 if version == (1, 0) else (np.lib.format.read_array_header_2_0)
+                )
+                shape, fortran, dtype = read_header(f)
+                if dtype.hasobject:
+                    arr = _ArrayUnpickler(f).load()
+                    if not isinstance(arr, np.ndarray):
+                        raise pickle.UnpicklingError(f"{member} does not hold an array")
+                else:
+                    f.seek(0)
+                    arr = np.lib.format.read_array(f, allow_pickle=False)
+            out[member[: -len(".npy")]] = arr
+    return out
+
+
+def read_gns(path: str | os.PathLike, trusted: bool = False) -> list[tuple[np.ndarray, np.ndarray]]:
     """Read a GNS ``.npz`` into ``[(positions (T, N, dim) float32, particle_type (N,) int64), ...]``.
 
     Accepts the ``gns_data`` layout and the older one-key-per-trajectory layout
     (``simulation_0``, ``trajectory_0``, ... each a 2- or 3-element tuple; the optional
     material property is dropped).
+
+    GNS stores trajectories as a pickled object array. By default that pickle is parsed with
+    an unpickler that builds only numpy arrays, tuples and lists, so a crafted file cannot
+    run code (it raises ``ValueError`` naming the file). ``trusted=True`` uses numpy's full
+    ``allow_pickle`` loader instead, for files you made yourself that hold other objects.
     """
-    with np.load(path, allow_pickle=True) as data:
-        items = list(data[GNS_KEY]) if GNS_KEY in data.files else [data[k] for k in data.files]
+    try:
+        if trusted:
+            with np.load(path, allow_pickle=True) as npz:
+                data = {k: npz[k] for k in npz.files}
+        else:
+            data = _load_npz_safely(path)
+    except (pickle.UnpicklingError, zipfile.BadZipFile, ValueError, EOFError) as exc:
+        raise ValueError(f"{path} is not a readable GNS .npz dataset: {exc}") from None
+    items = list(data[GNS_KEY]) if GNS_KEY in data else [data[k] for k in data]
     out = []
     for i, item in enumerate(items):
         if len(item) not in (2, 3):
