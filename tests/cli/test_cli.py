@@ -79,3 +79,37 @@ def test_info_runs_as_module():
     info = json.loads(out.stdout)
     assert info["cuda_status"].startswith("unverified") or info["cuda_available"]
     assert "torch" in info["neighbor_backends"]["available"]
+
+
+def test_outputs_never_overwrite_a_foreign_folder_or_an_old_run(tmp_path, capsys):
+    small = ["simulate", "dam_break", "--dim", "2", "--particles", "4x4", "--steps", "2", "--frame-every", "2",
+             "--quiet", "--render-every", "0", "--no-tensorboard"]  # fmt: skip
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "metadata.json").write_text("user data")
+    assert main([*small, "--out", str(mine)]) == 2
+    assert "is not empty (metadata.json)" in capsys.readouterr().err
+    assert (mine / "metadata.json").read_text() == "user data" and sorted(p.name for p in mine.iterdir()) == [
+        "metadata.json"
+    ]
+    run = tmp_path / "run"
+    assert main([*small, "--out", str(run)]) == 0
+    capsys.readouterr()
+    assert main([*small, "--out", str(run)]) == 2
+    assert "holds a run: pass --resume" in capsys.readouterr().err
+    assert main([*small, "--out", str(tmp_path / "new"), "--resume"]) == 2
+    assert "--resume: no checkpoint at" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("x")
+    assert main([*small, "--out", str(tmp_path / "afile")]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_generate_refuses_a_foreign_folder(tmp_path, capsys):
+    from pathlib import Path
+
+    spec = Path(__file__).resolve().parents[2] / "datasets" / "water_drop_2d.toml"
+    (tmp_path / "metadata.json").write_text("user data")
+    assert main(["generate", str(spec), "--small", "--out", str(tmp_path), "--quiet"]) == 2
+    assert "holds no torchsph dataset generation" in capsys.readouterr().err
+    assert (tmp_path / "metadata.json").read_text() == "user data"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metadata.json"]

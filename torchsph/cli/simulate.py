@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..data.io import write_bytes_atomic
 from ..scene.builtin import SCENES
 from .common import DTYPES, add_scene_args, apply_overrides, build_scene, json_default, setup
 
@@ -55,6 +56,24 @@ def _recorder_options(args, out: Path, tensorboard_default: bool):
     )
 
 
+def check_out_folder(out: Path, resume: bool) -> None:
+    """``--out`` must be new or empty, or (with ``--resume``) hold a run's checkpoint."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    if resume:
+        if not (out / "checkpoint.pt").is_file():
+            raise ValueError(f"--resume: no checkpoint at {out / 'checkpoint.pt'} (run without --resume first)")
+        return
+    found = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    if "checkpoint.pt" in found or "summary.json" in found:
+        raise ValueError(f"--out {out} holds a run: pass --resume to continue it, or choose a new folder")
+    if found:
+        raise ValueError(
+            f"--out {out} is not empty ({', '.join(found[:3])}{', ...' if len(found) > 3 else ''}): "
+            "choose a new or empty folder"
+        )
+
+
 def cmd_simulate(args) -> int:
     from ..io.recording import FrameRecorder
     from ..run import RunRecord, load_run_checkpoint, run
@@ -67,8 +86,9 @@ def cmd_simulate(args) -> int:
     for name in ("steps", "frame_every", "checkpoint_every", "render_every", "surface_every"):
         if getattr(args, name) < (1 if name == "frame_every" else 0):
             raise ValueError(f"--{name.replace('_', '-')} must be >= {1 if name == 'frame_every' else 0}")
-    sim = scene.simulator()
     out = Path(args.out)
+    check_out_folder(out, args.resume)
+    sim = scene.simulator()
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
     state, record = scene.state, RunRecord()
@@ -131,7 +151,7 @@ def cmd_simulate(args) -> int:
         },
         "history": history,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default))
+    write_bytes_atomic(out / "summary.json", json.dumps(summary, indent=2, default=json_default).encode())
     print(f"wrote {len(history)} frames to {recorder.frames_dir} and {out / 'summary.json'}")
     if animation is not None:
         print(f"animation: {animation}")

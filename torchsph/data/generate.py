@@ -124,16 +124,28 @@ class ShardStore:
             return z["positions"], z["particle_type"], info
 
     def claim(self) -> None:
-        """Refuse a folder that holds shards of another spec."""
+        """Refuse a folder that holds shards of another spec, or anything that is not a generation."""
         marker = self.root / "spec.json"
         if marker.is_file():
-            held = json.loads(marker.read_text()).get("spec_hash")
+            try:
+                held = json.loads(marker.read_text()).get("spec_hash")
+            except (ValueError, UnicodeDecodeError, AttributeError) as exc:
+                raise ValueError(
+                    f"{marker} is corrupt ({exc}); it marks a dataset generation: delete the --out folder to start over"
+                ) from None
             if held != self.spec.hash:
                 raise ValueError(
                     f"--out {self.root.parent} holds shards of another spec (hash {held[:12]}..., this one "
                     f"{self.spec.hash[:12]}...): use a new --out folder or delete it"
                 )
         else:
+            out = self.root.parent
+            found = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+            if found and not (found == ["shards"] and not any(self.root.iterdir())):
+                raise ValueError(
+                    f"--out {out} is not empty and holds no torchsph dataset generation (no shards/spec.json; "
+                    f"found {', '.join(found[:3])}{', ...' if len(found) > 3 else ''}): choose a new or empty folder"
+                )
             write_json_atomic(marker, {"spec_hash": self.spec.hash, "spec": self.spec.values})
 
 
