@@ -20,8 +20,8 @@ import torch
 
 SOURCE_DIR = Path(__file__).resolve().parent.parent / "csrc"
 #: Sources of each extension: one folder per op under ``csrc/``, plus the shared headers.
-CPU_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cpu.cpp"]
-CUDA_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cuda.cu"]
+CPU_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cpu.cpp", SOURCE_DIR / "pairs" / "pairs_cpu.cpp"]
+CUDA_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cuda.cu", SOURCE_DIR / "pairs" / "pairs_cuda.cu"]
 #: Compiler flags of each CPU instruction set (every AVX2 CPU also has POPCNT).
 ISA_FLAGS = {"avx2": ["-mavx2", "-mpopcnt"], "baseline": []}
 

@@ -2,18 +2,26 @@
 
 Each function below is one sum ``sum_j f(x_ij, ...)`` over the pairs of a
 :class:`~torchsph.sph.context.PairGeometry` (queries ``i``, their table's sources ``j``).
-What is here is the pure-torch reference: it gathers per-source values into ``(N, K)``
-slots and reads the pair geometry (displacements, distances, spiky gradients) that the
-:class:`PairGeometry` computes once and shares between the sums of a step. A fused kernel
-for a sum replaces its function body here, in one place, for every block that uses it:
+Two implementations sit behind each function. The fused custom ops of
+:mod:`torchsph.ops.pairs` (C++ / CUDA loops over each row's neighbours, kernel values in
+registers, nothing stored per pair, analytic backward) run wherever
+:mod:`torchsph.ops.backends` says the compiled kernels are available for the tensors' device
+(``TORCHSPH_NEIGHBOR_BACKEND=auto|compiled``) and the call fits them (see :func:`fused_available`);
+they never touch the per-pair tensors of :class:`PairGeometry`, so a fused step never builds
+them. Otherwise the pure-torch reference below runs: it gathers per-source values into
+``(N, K)`` slots and reads the pair geometry (displacements, distances, spiky gradients)
+that the :class:`PairGeometry` computes once and shares between the sums of a step. The
+reference is the oracle of the fused ops' tests and the fallback
+(``TORCHSPH_NEIGHBOR_BACKEND=torch``). Fused so far: the density, viscosity, pressure and
+concentration-gradient sums; the vorticity sums run the reference.
 
 * :func:`density_sum` -- ``sum_j m_j W(r_ij)`` (:class:`~torchsph.sph.density.SPHDensity`);
 * :func:`viscosity_sum` -- ``sum_j V_j (v_j - v_i) lap W(r_ij)`` (:class:`~torchsph.sph.forces.Viscosity`);
 * :func:`pressure_sum` -- ``-sum_j m_j (q_i + q_j) grad W_ij`` (PCISPH, fluid and boundary);
 * :func:`concentration_gradient_sum` -- Fickian shifting (:mod:`torchsph.sph.shifting`);
-* :func:`gradient_outer_sum`, :func:`gradient_moment_sum`, :func:`weighted_displacement_sum`, :func:`kernel_gradient_sum` --
-  the SPH velocity gradient and curl and the confinement's location vectors
-  (:mod:`torchsph.vorticity`).
+* :func:`gradient_outer_sum`, :func:`gradient_moment_sum`, :func:`weighted_displacement_sum`,
+  :func:`kernel_gradient_sum` -- the SPH velocity gradient and curl and the confinement's
+  location vectors (:mod:`torchsph.vorticity`).
 
 Units follow the inputs: positions in m, masses in kg, densities in kg/m^dim, ``h`` in m.
 Every sum is differentiable with respect to positions and the per-particle values, and
@@ -26,13 +34,71 @@ from collections.abc import Callable
 
 import torch
 
+from ..ops import backends
+from ..ops import pairs as fused
 from .context import PairGeometry
-from .kernels import spiky, viscosity_laplacian
+from .kernels import (
+    poly6,
+    poly6_constant,
+    spiky,
+    spiky_constant,
+    spiky_from_squared,
+    viscosity_laplacian,
+    viscosity_laplacian_constant,
+)
 
 
 def _gather(pairs: PairGeometry, values: torch.Tensor) -> torch.Tensor:
     """Per-source ``values`` ``(Ns, ...)`` in the table's ``(N, K, ...)`` slots (0 on padding)."""
     return pairs.table.gather(values)
+
+
+def fused_available(pairs: PairGeometry, *values: torch.Tensor | None) -> bool:
+    """True when the fused ops can run these pairs with these per-particle ``values``.
+
+    Needs float32 or float64 positions of dim 2 or 3, every tensor (sources, values, table)
+    on the positions' device with their dtype (int64 table), and compiled kernels for that
+    device (:func:`torchsph.ops.backends.resolve_backend`; ``TORCHSPH_NEIGHBOR_BACKEND=torch``
+    turns them off).
+    """
+    x = pairs.x_query
+    if x.dim() != 2 or x.shape[1] not in (2, 3) or x.dtype not in (torch.float32, torch.float64):
+        return False
+    table = pairs.table
+    if table.index.dtype != torch.int64 or table.index.device != x.device or table.count.device != x.device:
+        return False
+    for t in (pairs.x_source, *values):
+        if t is not None and (t.dtype != x.dtype or t.device != x.device):
+            return False
+    return backends.resolve_backend("auto", x.device) == "compiled"
+
+
+def _is_fluid(pairs: PairGeometry) -> bool:
+    """Queries are the sources (the fused fluid ops' backward relies on the table's symmetry)."""
+    return pairs.x_query is pairs.x_source and pairs.table.num_sources == pairs.x_query.shape[0]
+
+
+def _static_sources(*tensors: torch.Tensor) -> bool:
+    """No gradient is asked of these source tensors (the fused boundary ops give none)."""
+    return not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+
+
+def _periods(pairs: PairGeometry) -> list[float]:
+    """The ``dim`` periods of the pairs' box (the table's box by default; 0 = open axis)."""
+    box = pairs.box if pairs.box is not None else pairs.table.box
+    if box is None:
+        return [0.0] * pairs.dim
+    if box.dim != pairs.dim:
+        raise ValueError(f"box has {box.dim} axes but the points have dim {pairs.dim}")
+    return [float(v) for v in box.lengths]
+
+
+def _density_kernel_code(kernel: Callable, h: float, dim: int) -> tuple[int, float] | None:
+    if kernel is spiky_from_squared:
+        return fused.DENSITY_KERNEL_CODES["spiky"], spiky_constant(h, dim)
+    if kernel is poly6:
+        return fused.DENSITY_KERNEL_CODES["poly6"], poly6_constant(h, dim)
+    return None
 
 
 def density_sum(pairs: PairGeometry, source_mass: torch.Tensor, kernel: Callable) -> torch.Tensor:
@@ -42,7 +108,19 @@ def density_sum(pairs: PairGeometry, source_mass: torch.Tensor, kernel: Callable
         pairs: the pairs (fluid-fluid with self included, or fluid-boundary).
         source_mass: ``(Ns,)`` source masses in kg (Akinci ``Psi_b`` for boundary sources).
         kernel: the density kernel ``W(r2, h, dim)`` (:func:`torchsph.sph.kernels.density_kernel`).
+
+    Fused for the spiky and poly6 kernels; for boundary sources only when neither their
+    positions nor their masses require grad.
     """
+    code = _density_kernel_code(kernel, pairs.h, pairs.dim)
+    if code is not None and fused_available(pairs, source_mass):
+        t = pairs.table
+        if _is_fluid(pairs):
+            return fused.density_fluid(pairs.x_query, t.index, t.count, source_mass, pairs.h, *code, _periods(pairs))
+        if _static_sources(pairs.x_source, source_mass):
+            return fused.density_boundary(
+                pairs.x_query, pairs.x_source, t.index, t.count, source_mass, pairs.h, *code, _periods(pairs)
+            )
     return (_gather(pairs, source_mass) * kernel(pairs.r2, pairs.h, pairs.dim)).sum(1)
 
 
@@ -54,6 +132,10 @@ def viscosity_sum(pairs: PairGeometry, velocity: torch.Tensor, volume: torch.Ten
         velocity: ``(N, dim)`` velocities in m/s.
         volume: ``(N,)`` particle volumes ``m / rho`` in m^dim.
     """
+    if _is_fluid(pairs) and fused_available(pairs, velocity, volume):
+        t = pairs.table
+        c = viscosity_laplacian_constant(pairs.h, pairs.dim)
+        return fused.viscosity(pairs.x_query, t.index, t.count, velocity, volume, pairs.h, c, _periods(pairs))
     lap = viscosity_laplacian(pairs.r, pairs.h, pairs.dim)
     dv = _gather(pairs, velocity) - velocity[:, None, :]
     return ((_gather(pairs, volume) * lap)[..., None] * dv).sum(1)
@@ -70,7 +152,21 @@ def pressure_sum(
         source_mass: ``(Ns,)`` source masses in kg (``Psi_b`` for a boundary).
         q_source: ``(Ns,)`` ``p_j / rho_j^2`` of the sources; ``None`` for a boundary, whose
             pressure term is the mirrored ``q_i`` alone (Akinci et al. 2012).
+
+    Fused for fluid pairs with ``q_source is q_query``, and for ``q_source=None`` when the
+    sources' positions and masses do not require grad.
     """
+    if fused_available(pairs, q_query, source_mass):
+        t = pairs.table
+        c = spiky_constant(pairs.h, pairs.dim)
+        if q_source is not None and q_source is q_query and _is_fluid(pairs):
+            return fused.pressure_fluid(
+                pairs.x_query, t.index, t.count, source_mass, q_query, pairs.h, c, _periods(pairs)
+            )
+        if q_source is None and _static_sources(pairs.x_source, source_mass):
+            return fused.pressure_boundary(
+                pairs.x_query, pairs.x_source, t.index, t.count, source_mass, q_query, pairs.h, c, _periods(pairs)
+            )
     q = q_query[:, None]
     if q_source is not None:
         q = q + _gather(pairs, q_source)
@@ -89,6 +185,13 @@ def concentration_gradient_sum(
         w_dx: the spiky kernel at the initial spacing, ``W(dx)`` in 1/m^dim.
         tensile_r, tensile_n: the anti-clumping ``R`` and ``n``.
     """
+    if _is_fluid(pairs) and tensile_n >= 0 and fused_available(pairs, volume):
+        t = pairs.table
+        c = spiky_constant(pairs.h, pairs.dim)
+        return fused.concentration_gradient(
+            pairs.x_query, t.index, t.count, volume, pairs.h, c, float(w_dx), float(tensile_r), int(tensile_n),
+            _periods(pairs),
+        )  # fmt: skip
     r = pairs.r
     inside = pairs.table.mask & (r < pairs.h)
     ratio = spiky(r, pairs.h, pairs.dim) / w_dx
