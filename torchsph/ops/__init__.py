@@ -3,11 +3,16 @@ the lazy build of their C++ and CUDA kernels (:mod:`~torchsph.ops.build`, source
 ``torchsph/csrc/<op>/``) and the one module that decides what runs
 (:mod:`~torchsph.ops.backends`).
 
+* :mod:`~torchsph.ops.neighbors`: the neighbour-search ops;
+* :mod:`~torchsph.ops.pairs`: the fused SPH pair sums (density, viscosity, pressure,
+  concentration gradient) with analytic backward ops, chosen in :mod:`torchsph.sph.pairsum`.
+
 Ops here run compiled kernels only; the pure-torch reference of each lives with its
 concept (:mod:`torchsph.spatial.hashing` for the neighbour search) and the layer that
 owns the concept chooses between them through :func:`~torchsph.ops.backends.resolve_backend`.
 """
 
+from . import pairs
 from .backends import (
     BACKEND_CHOICES,
     BACKEND_ENV,
@@ -33,6 +38,7 @@ __all__ = [
     "cuda_extension",
     "neighbors_in_table_op",
     "neighbors_op",
+    "pairs",
     "requested_backend",
     "resolve_backend",
 ]
