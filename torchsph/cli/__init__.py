@@ -1,13 +1,13 @@
-"""Command line: ``torchsph simulate``, ``bench``, ``generate`` and ``info``, one module each."""
+"""Command line: ``torchsph simulate``, ``bench``, ``generate``, ``info`` and ``build-ext``, one module each."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from . import bench, generate, info, simulate
+from . import bench, build_ext, generate, info, simulate
 
-COMMANDS = (simulate, bench, generate, info)
+COMMANDS = (simulate, bench, generate, info, build_ext)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,7 +8,16 @@ import platform
 
 import torch
 
-from ..ops.backends import BACKEND_ENV, ISA_ENV, backend_for, cpu_isa, torch_scatter_available
+from ..ops import build
+from ..ops.backends import (
+    BACKEND_ENV,
+    ISA_ENV,
+    backend_for,
+    cpu_isa,
+    extension_origin,
+    prebuilt_summary,
+    torch_scatter_available,
+)
 from ..spatial.search import available_backends
 from ..version import __version__
 
@@ -35,6 +44,10 @@ def environment_info() -> dict:
             "cpu_instruction_set": cpu_isa(),
             "forced_by_env": os.environ.get(BACKEND_ENV),
             "cpu_isa_forced_by_env": os.environ.get(ISA_ENV),
+            "cpu_extension": extension_origin(build.cpu_kind(cpu_isa())),
+            "cuda_extension": extension_origin("cuda"),
+            "prebuilt": prebuilt_summary(),
+            "build_cache": str(build.cache_root() / "extensions"),
         },
         "cuda_status": "verified on a GPU"
         if CUDA_VERIFIED

@@ -15,6 +15,12 @@ Environment:
         (the compiler's default target: SSE2 on x86-64). Each gets its own cached build.
     TORCHSPH_CACHE_DIR: build cache root, see :mod:`torchsph.ops.build`.
 
+Where a compiled kernel comes from: the module built at install time (``TORCHSPH_BUILD_EXT=1``,
+in ``torchsph/_ext/``) when its record matches this torch, machine, instruction set and
+sources; otherwise the lazy build into the cache, after one warning that says why the
+prebuilt module was not used (nothing is said when the install had none).
+:func:`extension_origin` tells which one a kind came from.
+
 When a build fails in ``auto`` mode, one warning names the reason and the pure-torch path
 runs; in ``compiled`` mode the failure is raised.
 """
@@ -23,7 +29,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import platform
 import warnings
 
 import torch
@@ -38,6 +43,7 @@ ISA_CHOICES = ("auto",) + tuple(build.ISA_FLAGS)
 ISA_FLAGS = build.ISA_FLAGS
 
 _cache: dict[str, object] = {}
+_origin: dict[str, str] = {}
 _warned: set[str] = set()
 
 
@@ -54,10 +60,36 @@ def cpu_isa() -> str:
     value = os.environ.get(ISA_ENV, "auto").strip().lower() or "auto"
     if value not in ISA_CHOICES:
         raise ValueError(f"{ISA_ENV} must be one of {ISA_CHOICES}, got {value!r}")
-    if value != "auto":
-        return value
-    x86 = platform.machine().lower() in ("x86_64", "amd64")
-    return "avx2" if x86 and torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512") else "baseline"
+    return build.native_isa() if value == "auto" else value
+
+
+def _warn_once(key: str, message: str) -> None:
+    if key not in _warned:
+        _warned.add(key)
+        warnings.warn(message, RuntimeWarning, stacklevel=4)
+
+
+def _load(kind: str, lazy):
+    """The module of ``kind``: the install-time build where it fits, else ``lazy()``."""
+    path, reason = build.prebuilt(kind)
+    if path is not None:
+        try:
+            module = build.import_prebuilt(kind, path)
+        except ImportError as exc:
+            reason = f"importing {path} failed: {exc}"
+        else:
+            _origin[kind] = f"prebuilt at install time: {path}"
+            return module
+    if reason is not None:
+        _warn_once(
+            f"prebuilt-{kind}",
+            f"torchsph: the install-time build of the {kind} kernels is not used ({reason}); "
+            "building them on first use instead. Reinstall with TORCHSPH_BUILD_EXT=1 to prebuild for this torch.",
+        )
+    module = lazy()
+    library = build.cached_library(kind, build.sources_of(kind))
+    _origin[kind] = f"built on first use, cached at {library}"
+    return module
 
 
 def _get(kind: str, loader):
@@ -67,21 +99,38 @@ def _get(kind: str, loader):
     module = None
     if mode != "torch":
         try:
-            module = loader()
+            module = _load(kind, loader)
         except Exception as exc:  # compiler missing, build error, ...
             if mode == "compiled":
                 raise RuntimeError(f"the compiled {kind} kernels could not be built: {exc}") from exc
-            if kind not in _warned:
-                _warned.add(kind)
-                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                warnings.warn(
-                    f"torchsph: compiled {kind} kernels unavailable ({first}); using the pure-torch "
-                    f"implementation. Set {BACKEND_ENV}=torch to silence this.",
-                    RuntimeWarning,
-                    stacklevel=3,
-                )
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            _origin[kind] = f"unavailable ({first})"
+            _warn_once(
+                kind,
+                f"torchsph: compiled {kind} kernels unavailable ({first}); using the pure-torch "
+                f"implementation. Set {BACKEND_ENV}=torch to silence this.",
+            )
     _cache[kind] = module
     return module
+
+
+def extension_origin(kind: str) -> str | None:
+    """Where the loaded module of ``kind`` (``cpu_<isa>`` or ``cuda``) came from: the
+    install-time build, the lazy build's cache, or why it is unavailable; ``None`` before
+    anything asked for it (or when ``TORCHSPH_NEIGHBOR_BACKEND=torch``)."""
+    return _origin.get(kind)
+
+
+def prebuilt_summary() -> str:
+    """One line on the install-time build: what it holds and for which torch, or that there is none."""
+    try:
+        record = build.read_prebuilt_record()
+    except (OSError, ValueError) as exc:
+        return f"unreadable record in {build.PREBUILT_DIR} ({exc})"
+    if record is None:
+        return "none (kernels are built on first use; install with TORCHSPH_BUILD_EXT=1 to prebuild)"
+    kinds = ", ".join(sorted(record.get("modules", {}))) or "nothing"
+    return f"{kinds} for torch {record.get('torch')} (CUDA {record.get('cuda')}) in {build.PREBUILT_DIR}"
 
 
 def cpu_extension(isa: str | None = None):
@@ -89,7 +138,7 @@ def cpu_extension(isa: str | None = None):
     isa = cpu_isa() if isa is None else isa
     if isa not in ISA_FLAGS:
         raise ValueError(f"isa must be one of {tuple(ISA_FLAGS)}, got {isa!r}")
-    return _get(f"cpu_{isa}", lambda: build.load_cpu(isa))
+    return _get(build.cpu_kind(isa), lambda: build.load_cpu(isa))
 
 
 def cuda_extension():

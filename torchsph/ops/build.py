@@ -1,10 +1,20 @@
-"""Lazy, cached builds of the compiled kernels (``torch.utils.cpp_extension``).
+"""Builds of the compiled kernels (``torch.utils.cpp_extension``): lazy and cached, or prebuilt.
 
 Nothing is compiled at import. The first call that needs a compiled kernel builds it with
 ``torch.utils.cpp_extension.load`` (ninja) into a cache folder keyed by the torch version,
 the CUDA version, the machine architecture and a hash of the sources, with at most as many
-build jobs as the machine has cores. Which kernel a call gets, and what happens when a
-build fails, is decided in :mod:`torchsph.ops.backends`.
+build jobs as the machine has cores. A build that compiles says so on stderr, once when it
+starts and once with its duration and cache folder; a cache hit is silent.
+
+An install with ``TORCHSPH_BUILD_EXT=1`` (see ``setup.py``) compiles the same sources with
+the same flags ahead of time into ``torchsph/_ext/`` and records, in ``build_info.json``
+beside them, the torch and CUDA versions, the machine and the source hash of each module.
+:func:`prebuilt` checks that record against this process; whether a prebuilt module or a
+lazy build runs, and what happens when a build fails, is decided in
+:mod:`torchsph.ops.backends`.
+
+This module imports nothing from torchsph (``setup.py`` loads it by path, before the
+package's dependencies are installed).
 
 Environment: ``TORCHSPH_CACHE_DIR``, the cache root (default ``~/.cache/torchsph``).
 """
@@ -12,26 +22,78 @@ Environment: ``TORCHSPH_CACHE_DIR``, the cache root (default ``~/.cache/torchsph
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import platform
+import sys
+import time
 from pathlib import Path
 
 import torch
 
-SOURCE_DIR = Path(__file__).resolve().parent.parent / "csrc"
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
+SOURCE_DIR = PACKAGE_DIR / "csrc"
 #: Sources of each extension: one folder per op under ``csrc/``, plus the shared headers.
 CPU_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cpu.cpp"]
 CUDA_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cuda.cu"]
 #: Compiler flags of each CPU instruction set (every AVX2 CPU also has POPCNT).
 ISA_FLAGS = {"avx2": ["-mavx2", "-mpopcnt"], "baseline": []}
+#: File name patterns of the kernel sources and headers (shipped as package data).
+SOURCE_PATTERNS = ("*.cpp", "*.cu", "*.h", "*.cuh", "*.hpp")
+#: Where an ahead-of-time build (``TORCHSPH_BUILD_EXT=1``) puts its modules and record.
+PREBUILT_DIR = PACKAGE_DIR / "_ext"
+PREBUILT_RECORD = "build_info.json"
 
 
-def _source_hash(paths) -> str:
+def native_isa() -> str:
+    """The best instruction set of :data:`ISA_FLAGS` this CPU runs: ``"avx2"`` where torch
+    reports an AVX2 or AVX-512 x86 CPU, else ``"baseline"``."""
+    x86 = platform.machine().lower() in ("x86_64", "amd64")
+    return "avx2" if x86 and torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512") else "baseline"
+
+
+def cpu_kind(isa: str) -> str:
+    """Name of the CPU extension for instruction set ``isa``: ``"cpu_avx2"``, ``"cpu_baseline"``."""
+    if isa not in ISA_FLAGS:
+        raise ValueError(f"isa must be one of {tuple(ISA_FLAGS)}, got {isa!r}")
+    return f"cpu_{isa}"
+
+
+def cpu_cflags(isa: str) -> list[str]:
+    """Compiler flags of the CPU extension for ``isa`` (the lazy and the ahead-of-time build)."""
+    cpu_kind(isa)
+    # std::thread parallelism (see neighbors_cpu.cpp for why not OpenMP); no fused multiply-add,
+    # so that squared distances round exactly as torch's separate multiply and add.
+    return ["-O3", "-pthread", "-ffp-contract=off"] + ISA_FLAGS[isa]
+
+
+CPU_LDFLAGS = ["-pthread"]
+#: ``--fmad=false``: squared distances round as torch's.
+CUDA_CFLAGS = ["-O3", "--fmad=false"]
+
+
+def sources_of(kind: str) -> list[Path]:
+    """The source files of extension ``kind`` (``cpu_<isa>`` or ``cuda``)."""
+    if kind == "cuda":
+        return list(CUDA_SOURCES)
+    if kind.startswith("cpu_") and kind[4:] in ISA_FLAGS:
+        return list(CPU_SOURCES)
+    raise ValueError(f"extension kind must be 'cuda' or one of {[cpu_kind(i) for i in ISA_FLAGS]}, got {kind!r}")
+
+
+def source_files() -> list[Path]:
+    """Every kernel source and header under ``csrc/``: what the wheel and the sdist must carry."""
+    return sorted({p for pattern in SOURCE_PATTERNS for p in SOURCE_DIR.rglob(pattern)})
+
+
+def source_hash(paths) -> str:
+    """Hash of ``paths`` and of every header under ``csrc/`` (a header change rebuilds all)."""
     h = hashlib.sha256()
     for p in paths:
-        h.update(p.read_bytes())
-    for header in sorted(SOURCE_DIR.rglob("*.h")):  # a header change rebuilds every extension
-        h.update(header.read_bytes())
+        h.update(Path(p).read_bytes())
+    for pattern in ("*.h", "*.cuh", "*.hpp"):
+        for header in sorted(SOURCE_DIR.rglob(pattern)):
+            h.update(header.read_bytes())
     return h.hexdigest()[:12]
 
 
@@ -42,38 +104,126 @@ def cache_root() -> Path:
 
 def build_directory(kind: str, sources) -> Path:
     """Cache folder for one build, keyed by torch, CUDA, architecture and sources."""
-    key = f"{kind}-torch{torch.__version__}-cuda{torch.version.cuda}-{platform.machine()}-{_source_hash(sources)}"
+    key = f"{kind}-torch{torch.__version__}-cuda{torch.version.cuda}-{platform.machine()}-{source_hash(sources)}"
     d = cache_root() / "extensions" / key.replace("+", "_")
     d.mkdir(parents=True, exist_ok=True)
     return d
 
 
+def module_name(kind: str, sources) -> str:
+    """Module name of the lazy build of ``kind`` (the source hash keeps stale builds apart)."""
+    return f"torchsph_{kind}_{source_hash(sources)}"
+
+
+def cached_library(kind: str, sources) -> Path | None:
+    """The cached shared library of ``kind``, or ``None`` when it has not been built."""
+    path = build_directory(kind, sources) / f"{module_name(kind, sources)}.so"
+    return path if path.is_file() else None
+
+
+def _say(message: str) -> None:
+    print(f"torchsph: {message}", file=sys.stderr, flush=True)
+
+
 def load(kind: str, sources, **kwargs):
-    """Build (or load from the cache) the extension ``kind`` from ``sources``."""
+    """Build (or load from the cache) the extension ``kind`` from ``sources``.
+
+    When the cache has no build yet this compiles, saying so on stderr before and after.
+    """
     from torch.utils import cpp_extension
 
     os.environ.setdefault("MAX_JOBS", str(os.cpu_count() or 1))
     directory = build_directory(kind, sources)
-    return cpp_extension.load(
-        name=f"torchsph_{kind}_{_source_hash(sources)}",
+    name = module_name(kind, sources)
+    compiling = cached_library(kind, sources) is None
+    if compiling:
+        _say(
+            f"compiling the {kind} kernels for torch {torch.__version__} ({len(sources)} source(s); first use, "
+            "typically 1-3 minutes, once per torch version and source change) ..."
+        )
+    t0 = time.perf_counter()
+    module = cpp_extension.load(
+        name=name,
         sources=[str(s) for s in sources],
         extra_include_paths=[str(SOURCE_DIR)],
         build_directory=str(directory),
         verbose=False,
         **kwargs,
     )
+    if compiling:
+        _say(f"built the {kind} kernels in {time.perf_counter() - t0:.1f} s; cached in {directory}")
+    return module
 
 
 def load_cpu(isa: str):
     """Build the CPU extension for instruction set ``isa`` (a key of :data:`ISA_FLAGS`)."""
-    if isa not in ISA_FLAGS:
-        raise ValueError(f"isa must be one of {tuple(ISA_FLAGS)}, got {isa!r}")
-    # std::thread parallelism (see neighbors_cpu.cpp for why not OpenMP); no fused multiply-add,
-    # so that squared distances round exactly as torch's separate multiply and add.
-    flags = ["-O3", "-pthread", "-ffp-contract=off"] + ISA_FLAGS[isa]
-    return load(f"cpu_{isa}", CPU_SOURCES, extra_cflags=flags, extra_ldflags=["-pthread"])
+    kind = cpu_kind(isa)
+    return load(kind, CPU_SOURCES, extra_cflags=cpu_cflags(isa), extra_ldflags=CPU_LDFLAGS)
 
 
 def load_cuda():
     """Build the CUDA extension (``--fmad=false``: squared distances round as torch's)."""
-    return load("cuda", CUDA_SOURCES, extra_cuda_cflags=["-O3", "--fmad=false"])
+    return load("cuda", CUDA_SOURCES, extra_cuda_cflags=CUDA_CFLAGS)
+
+
+# ------------------------------------------------------------------ ahead-of-time builds
+
+
+def build_record(modules: dict[str, dict]) -> dict:
+    """The ``build_info.json`` of an ahead-of-time build of ``modules`` (kind -> fields)."""
+    return {
+        "torch": torch.__version__,
+        "cuda": torch.version.cuda,
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "modules": modules,
+    }
+
+
+def read_prebuilt_record(directory: Path | None = None) -> dict | None:
+    """The ``build_info.json`` of the ahead-of-time build, or ``None`` when there is none."""
+    path = Path(directory or PREBUILT_DIR) / PREBUILT_RECORD
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text())
+
+
+def prebuilt(kind: str, directory: Path | None = None) -> tuple[Path | None, str | None]:
+    """``(path, None)`` when the ahead-of-time build of ``kind`` fits this process, else
+    ``(None, reason)``; ``(None, None)`` when the package was installed without one."""
+    directory = Path(directory or PREBUILT_DIR)
+    try:
+        record = read_prebuilt_record(directory)
+    except (OSError, ValueError) as exc:
+        return None, f"{directory / PREBUILT_RECORD} is unreadable ({exc})"
+    if record is None:
+        return None, None
+    modules = record.get("modules", {})
+    if kind not in modules:
+        built = ", ".join(sorted(modules)) or "nothing"
+        return None, f"the install-time build has {built}, not {kind}"
+    if record.get("torch") != torch.__version__:
+        return None, f"it was built for torch {record.get('torch')}, this is torch {torch.__version__}"
+    if kind == "cuda" and record.get("cuda") != torch.version.cuda:
+        return None, f"it was built for CUDA {record.get('cuda')}, this torch has CUDA {torch.version.cuda}"
+    if record.get("machine") != platform.machine():
+        return None, f"it was built for {record.get('machine')}, this machine is {platform.machine()}"
+    entry = modules[kind]
+    if entry.get("source_hash") != source_hash(sources_of(kind)):
+        return None, f"the kernel sources under {SOURCE_DIR} changed since it was built"
+    path = directory / entry.get("file", "")
+    if not path.is_file():
+        return None, f"{path} is missing"
+    return path, None
+
+
+def import_prebuilt(kind: str, path: Path):
+    """Import the ahead-of-time built module of ``kind`` from ``path``."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"torchsph._ext.{kind}", path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot import {path}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
