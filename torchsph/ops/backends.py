@@ -84,7 +84,8 @@ def _load(kind: str, lazy):
         _warn_once(
             f"prebuilt-{kind}",
             f"torchsph: the install-time build of the {kind} kernels is not used ({reason}); "
-            "building them on first use instead. Reinstall with TORCHSPH_BUILD_EXT=1 to prebuild for this torch.",
+            "building them on first use instead. Reinstall with TORCHSPH_BUILD_EXT=1 (and TORCHSPH_BUILD_EXT_ISA=all "
+            "for every instruction set) to prebuild for this torch and CPU, or run `torchsph build-ext`.",
         )
     module = lazy()
     library = build.cached_library(kind, build.sources_of(kind))
