@@ -180,28 +180,30 @@ def test_setup_py_errors_name_the_variable(tmp_path):
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
-    """``torchsph build-ext`` into an empty cache and an install-time build into a target
-    folder, both for the baseline instruction set and run side by side (two compilers)."""
+    """Two installs of a copy of the project into target folders: ``plain`` (no kernels
+    built; then ``torchsph build-ext`` from it into an empty cache) and ``aot``
+    (``TORCHSPH_BUILD_EXT=1``), both for the baseline instruction set, compiling side by side."""
     tmp = tmp_path_factory.mktemp("pkg")
-    cache, site = tmp / "cache", tmp / "site"
+    cache, plain, aot = tmp / "cache", tmp / "plain", tmp / "aot"
     src = _copy_project(tmp / "src")
-    cmd = [sys.executable, "-m", "torchsph", "build-ext", "--isa", "baseline", "--cuda", "no", "--json"]
+    pip = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target"]
+    r = _run(pip + [str(plain), str(src)], cwd=tmp)
+    assert r.returncode == 0, r.stderr[-3000:]
     env = {k: v for k, v in os.environ.items() if not k.startswith("TORCHSPH_")}
     prebuild = subprocess.Popen(
-        cmd,
+        [sys.executable, "-m", "torchsph", "build-ext", "--isa", "baseline", "--cuda", "no", "--json"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         cwd=tmp,
-        env={**env, "PYTHONPATH": str(ROOT), "TORCHSPH_CACHE_DIR": str(cache)},
+        env={**env, "PYTHONPATH": str(plain), "TORCHSPH_CACHE_DIR": str(cache)},
     )
     install_env = {"TORCHSPH_BUILD_EXT": "1", "TORCHSPH_BUILD_EXT_ISA": "baseline", "TORCHSPH_BUILD_EXT_CUDA": "0"}
-    pip = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(site)]
-    installed = _run(pip + [str(src)], env=install_env, cwd=tmp)
+    installed = _run(pip + [str(aot), str(src)], env=install_env, cwd=tmp)
     out, err = prebuild.communicate(timeout=900)
     assert prebuild.returncode == 0, err[-3000:]
     assert installed.returncode == 0, installed.stderr[-3000:]
-    return {"tmp": tmp, "cache": cache, "site": site, "build_ext": (json.loads(out), err)}
+    return {"tmp": tmp, "cache": cache, "plain": plain, "aot": aot, "build_ext": (json.loads(out), err)}
 
 
 PROBE = (
@@ -218,11 +220,14 @@ PROBE = (
 )
 
 
-def _probe(built, cache, **env):
-    base = {"PYTHONPATH": str(built["site"]), "TORCHSPH_CPU_ISA": "baseline", "TORCHSPH_CACHE_DIR": str(cache)}
-    r = _run([sys.executable, "-c", PROBE], env={**base, **env}, cwd=built["tmp"])
+def _probe(site, cwd, cache, **env):
+    """``torchsph info`` and a compiled-vs-torch neighbour check, run from the install in ``site``."""
+    base = {"PYTHONPATH": str(site), "TORCHSPH_CPU_ISA": "baseline", "TORCHSPH_CACHE_DIR": str(cache)}
+    r = _run([sys.executable, "-c", PROBE], env={**base, **env}, cwd=cwd)
     assert r.returncode == 0, r.stderr[-3000:]
-    return json.loads(r.stdout.strip().splitlines()[-1]), r.stderr
+    info = json.loads(r.stdout.strip().splitlines()[-1])
+    assert Path(info["module"]).is_relative_to(site)
+    return info, r.stderr
 
 
 @pytest.mark.slow
@@ -233,43 +238,50 @@ def test_build_ext_builds_and_reports(built):
     assert Path(entry["library"]).is_file() and Path(entry["library"]).is_relative_to(built["cache"])
     assert "torchsph: compiling the cpu_baseline kernels" in err and "cached in" in err
     cmd = [sys.executable, "-m", "torchsph", "build-ext", "--isa", "baseline", "--cuda", "no"]
-    env = {"PYTHONPATH": str(ROOT), "TORCHSPH_CACHE_DIR": str(built["cache"])}
+    env = {"PYTHONPATH": str(built["plain"]), "TORCHSPH_CACHE_DIR": str(built["cache"])}
     again = _run(cmd, env=env, cwd=built["tmp"])
     assert again.returncode == 0, again.stderr
     assert "cpu_baseline: already cached" in again.stdout and "compiling" not in again.stderr
+    # a later process loads the prebuilt cache without compiling, and says where it came from
+    info, err = _probe(built["plain"], built["tmp"], built["cache"], TORCHSPH_NEIGHBOR_BACKEND="compiled")
+    assert info["neighbor_backends"]["cpu_extension"] == f"built on first use, cached at {entry['library']}"
+    assert info["same_tables"] and "compiling" not in err
 
 
 @pytest.mark.slow
 def test_install_time_build_is_used(built):
-    record = json.loads((built["site"] / "torchsph" / "_ext" / build.PREBUILT_RECORD).read_text())
+    aot = built["aot"]
+    record = json.loads((aot / "torchsph" / "_ext" / build.PREBUILT_RECORD).read_text())
     assert record["torch"] == torch.__version__ and list(record["modules"]) == ["cpu_baseline"]
     # an empty cache and a compiler-less PATH: only the prebuilt module can give "compiled"
-    info, err = _probe(
-        built, built["tmp"] / "empty", TORCHSPH_NEIGHBOR_BACKEND="compiled", PATH=str(built["tmp"] / "nobin")
-    )
-    assert Path(info["module"]).is_relative_to(built["site"])
+    tmp = built["tmp"]
+    info, err = _probe(aot, tmp, tmp / "empty", TORCHSPH_NEIGHBOR_BACKEND="compiled", PATH=str(tmp / "nobin"))
     nb = info["neighbor_backends"]
     assert nb["cpu"] == "compiled" and info["same_tables"]
-    assert nb["cpu_extension"].startswith(f"prebuilt at install time: {built['site'] / 'torchsph' / '_ext'}")
+    assert nb["cpu_extension"].startswith(f"prebuilt at install time: {aot / 'torchsph' / '_ext'}")
     assert nb["prebuilt"].startswith(f"cpu_baseline for torch {torch.__version__}")
     assert "compiling" not in err and "not used" not in err
+    # an instruction set the install did not build: said, then the lazy build (here without a compiler) fails
+    info, err = _probe(aot, tmp, tmp / "empty", TORCHSPH_CPU_ISA="avx2", PATH=str(tmp / "nobin"))
+    assert "not used (the install-time build has cpu_baseline, not cpu_avx2)" in err
+    assert info["neighbor_backends"]["cpu"] == "torch" and "kernels unavailable" in err
 
 
 @pytest.mark.slow
-def test_mismatching_install_time_build_is_reported_and_built_lazily(built, tmp_path):
-    site = tmp_path / "site"
-    shutil.copytree(built["site"] / "torchsph", site / "torchsph")
-    path = site / "torchsph" / "_ext" / build.PREBUILT_RECORD
-    path.write_text(json.dumps({**json.loads(path.read_text()), "torch": "2.0.0"}))
-    mismatched = {**built, "site": site}
-    # build-ext's cache has this torch's baseline build: the lazy build is a cache hit
-    info, err = _probe(mismatched, built["cache"], TORCHSPH_NEIGHBOR_BACKEND="compiled")
+def test_mismatching_install_time_build_is_reported_and_built_lazily(built):
+    # the install-time build of another torch, dropped into the plain install whose kernels
+    # build-ext has cached: the record is refused with the reason, and the cache is used
+    ext = built["plain"] / "torchsph" / "_ext"
+    shutil.copytree(built["aot"] / "torchsph" / "_ext", ext)
+    record = json.loads((ext / build.PREBUILT_RECORD).read_text())
+    (ext / build.PREBUILT_RECORD).write_text(json.dumps({**record, "torch": "2.0.0"}))
+    try:
+        info, err = _probe(built["plain"], built["tmp"], built["cache"], TORCHSPH_NEIGHBOR_BACKEND="compiled")
+    finally:
+        shutil.rmtree(ext)
     nb = info["neighbor_backends"]
     assert nb["cpu"] == "compiled" and info["same_tables"]
     assert nb["cpu_extension"].startswith(f"built on first use, cached at {built['cache']}")
+    assert nb["prebuilt"].startswith("cpu_baseline for torch 2.0.0")
     assert f"not used (it was built for torch 2.0.0, this is torch {torch.__version__})" in err
     assert "compiling" not in err
-    # an instruction set the install did not build: said, then the lazy build (here without a compiler) fails
-    info, err = _probe(built, tmp_path / "empty", TORCHSPH_CPU_ISA="avx2", PATH=str(tmp_path / "nobin"))
-    assert "not used (the install-time build has cpu_baseline, not cpu_avx2)" in err
-    assert info["neighbor_backends"]["cpu"] == "torch" and "kernels unavailable" in err

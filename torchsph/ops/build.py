@@ -103,9 +103,12 @@ def cache_root() -> Path:
 
 
 def build_directory(kind: str, sources) -> Path:
-    """Cache folder for one build, keyed by torch, CUDA, architecture and sources."""
+    """Cache folder for one build, keyed by torch, CUDA, architecture, the sources' content
+    and their folder: two installations (checkouts, virtual environments) never share a
+    folder, so neither rebuilds the other's build (ninja rebuilds when source paths change)."""
+    place = hashlib.sha256(str(SOURCE_DIR).encode()).hexdigest()[:6]
     key = f"{kind}-torch{torch.__version__}-cuda{torch.version.cuda}-{platform.machine()}-{source_hash(sources)}"
-    d = cache_root() / "extensions" / key.replace("+", "_")
+    d = cache_root() / "extensions" / f"{key}-at{place}".replace("+", "_")
     d.mkdir(parents=True, exist_ok=True)
     return d
 
@@ -136,6 +139,13 @@ def load(kind: str, sources, **kwargs):
     directory = build_directory(kind, sources)
     name = module_name(kind, sources)
     compiling = cached_library(kind, sources) is None
+    lock = directory / "lock"  # torch's build lock: a killed build leaves it, and later loads wait forever
+    if lock.exists():
+        since = time.strftime("%H:%M", time.localtime(lock.stat().st_mtime))
+        _say(
+            f"waiting for another process building the {kind} kernels in {directory} (since {since}); "
+            f"if none is running, delete {lock}"
+        )
     if compiling:
         _say(
             f"compiling the {kind} kernels for torch {torch.__version__} ({len(sources)} source(s); first use, "
