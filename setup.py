@@ -86,7 +86,8 @@ def _extensions():
                 f"torchsph._ext.{kind}",
                 rel(build.CPU_SOURCES),
                 include_dirs=include,
-                extra_compile_args=build.cpu_cflags(isa),
+                # -g0: the interpreter's CFLAGS may carry -g (a 12 MB module instead of 0.5 MB; same code)
+                extra_compile_args=build.cpu_cflags(isa) + ["-g0"],
                 extra_link_args=build.CPU_LDFLAGS,
             )
         )
@@ -101,7 +102,7 @@ def _extensions():
                 "torchsph._ext.cuda",
                 rel(build.CUDA_SOURCES),
                 include_dirs=include,
-                extra_compile_args={"cxx": ["-O3"], "nvcc": build.CUDA_CFLAGS},
+                extra_compile_args={"cxx": ["-O3", "-g0"], "nvcc": build.CUDA_CFLAGS},
             )
         )
         modules["cuda"] = {

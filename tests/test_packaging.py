@@ -253,6 +253,8 @@ def test_install_time_build_is_used(built):
     aot = built["aot"]
     record = json.loads((aot / "torchsph" / "_ext" / build.PREBUILT_RECORD).read_text())
     assert record["torch"] == torch.__version__ and list(record["modules"]) == ["cpu_baseline"]
+    module = aot / "torchsph" / "_ext" / record["modules"]["cpu_baseline"]["file"]
+    assert module.stat().st_size < 4e6, "built without debug information (-g0)"
     # an empty cache and a compiler-less PATH: only the prebuilt module can give "compiled"
     tmp = built["tmp"]
     info, err = _probe(aot, tmp, tmp / "empty", TORCHSPH_NEIGHBOR_BACKEND="compiled", PATH=str(tmp / "nobin"))
