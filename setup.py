@@ -9,6 +9,7 @@ torch version (and the instruction set and sources) match, and says why when the
 The extension is bound to the exact torch it is compiled against, so it must be compiled
 against the torch that will run it: install torch first, then
 
+    pip install torch ninja "setuptools>=70.1"
     TORCHSPH_BUILD_EXT=1 pip install --no-build-isolation .
 
 (an isolated build environment would not see that torch). Further variables:
