@@ -1,4 +1,4 @@
-"""Command line: ``torchsph simulate``, ``bench``, ``generate`` and ``info``, one module each."""
+"""Command line: ``torchsph simulate``, ``bench``, ``generate``, ``info`` and ``build-ext``, one module each."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import sys
 
 import torch
 
-from . import bench, generate, info, simulate
+from . import bench, build_ext, generate, info, simulate
 
-COMMANDS = (simulate, bench, generate, info)
+COMMANDS = (simulate, bench, generate, info, build_ext)
 
 
 def build_parser() -> argparse.ArgumentParser:
