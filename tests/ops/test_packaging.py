@@ -18,7 +18,7 @@ import torch
 from torchsph.cli import main
 from torchsph.ops import backends, build
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _copy_project(dest: Path) -> Path:
