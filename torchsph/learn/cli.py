@@ -1,0 +1,69 @@
+"""Command line of the learned simulators: ``train`` and ``rollout``.
+
+``train/gns.py`` runs :func:`main`; the ``torchsph`` command line can add the same
+commands with :func:`register` (``torchsph train CONFIG``, ``torchsph rollout RUN``).
+Under ``torchrun`` every rank runs the same command (data-parallel training).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+
+def _train(args) -> int:
+    from .train import train_from_config
+
+    summary = train_from_config(args.config, args.set, resume=not args.no_resume)
+    if os.environ.get("RANK", "0") != "0":  # under torchrun rank 0 reports
+        return 0
+    if not args.quiet and summary.get("validation"):
+        v = summary["validation"]
+        print("validation: " + ", ".join(f"{k}={val:.4g}" for k, val in v.items()))
+    if args.summary:
+        with open(args.summary, "w") as f:
+            json.dump(summary, f, indent=2, sort_keys=True)
+    return 0
+
+
+def _rollout(args) -> int:
+    from .train import rollout_from_checkpoint
+
+    rollout_from_checkpoint(args.checkpoint, args.split, args.out, args.data, args.steps, args.device, args.quiet)
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``train`` and ``rollout`` to an ``argparse`` subparsers object."""
+    p = subparsers.add_parser("train", help="train a GNS learned simulator from a TOML config (train/configs/)")
+    p.add_argument("config", help="training config (TOML), e.g. train/configs/gns_water_drop_2d.toml")
+    p.add_argument(
+        "--set", "-s", action="append", default=[], metavar="SECTION.KEY=VALUE",
+        help="override a config value, e.g. --set train.steps=10 (repeatable)",
+    )
+    p.add_argument("--no-resume", action="store_true", help="refuse to continue a run folder that has checkpoints")
+    p.add_argument(
+        "--summary", default=None, help="also write the summary (JSON, with the loss of every step run) to this file"
+    )
+    p.add_argument("--quiet", action="store_true", help="no final validation line")
+    p.set_defaults(fn=_train)
+    r = subparsers.add_parser("rollout", help="roll a trained model out over a split and print the metrics table")
+    r.add_argument("checkpoint", help="a checkpoint .pt file or a run folder (its newest checkpoint)")
+    r.add_argument("--split", default="test", choices=["train", "valid", "test"])
+    r.add_argument("--out", default=None, help="where rollouts/ and metrics_<split>.json go (default: the run folder)")
+    r.add_argument("--data", default=None, help="dataset folder (default: the one the model was trained on)")
+    r.add_argument("--steps", type=int, default=0, help="rollout steps (0: full trajectories)")
+    r.add_argument("--device", default="cpu")
+    r.add_argument("--quiet", action="store_true", help="do not print the table")
+    r.set_defaults(fn=_rollout)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="gns", description="GNS learned simulators on torchsph datasets")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.fn(args)
+    except (ValueError, FileNotFoundError) as exc:
+        parser.exit(2, f"error: {exc}\n")

@@ -1,0 +1,252 @@
+"""Training configurations: TOML files (``train/configs/*.toml``) with command-line overrides.
+
+Layout (every key optional except ``data.path``; defaults are the published GNS ones)::
+
+    [data]
+    path = "runs/datasets/water_drop_2d"   # folder with metadata.json; relative to the working directory
+    layout = "auto"                         # "auto" (.npz if present, else .h5), "npz", "h5"
+    noise_std = 6.7e-4                      # random-walk noise on the last input velocity, m per frame
+    connectivity_radius = 0                 # m; 0 = metadata default_connectivity_radius
+    [model]
+    preset = "gns-10-128"                   # or "gns-5-64"; the keys below override the preset
+    latent_size, hidden_size, hidden_layers, message_passing_steps, embedding_size,
+    num_particle_types, input_length
+    graph_backend = "auto"                  # neighbour backend: "auto", "torch", "compiled"
+    [train]
+    steps = 1_000_000
+    batch_size = 2                          # global batch (split over DDP ranks)
+    lr_init = 1e-4, lr_final = 1e-6, lr_decay_rate = 0.1, lr_decay_steps = 5_000_000
+    grad_clip = 0                           # max gradient norm; 0 = off (the norm is logged anyway)
+    seed = 0
+    device = "cpu"                          # "cuda" uses cuda:LOCAL_RANK under torchrun
+    threads = 0                             # torch.set_num_threads; 0 = leave as is
+    pushforward_steps = [0]                 # LagrangeBench pushforward: from step pushforward_steps[i] on,
+    pushforward_unrolls = [0]               # draw pushforward_unrolls[j] (j <= i) with weights
+    pushforward_probs = [1]                 # pushforward_probs[:i+1]
+    [eval]
+    every = 10_000                          # validation every this many steps (0 = never)
+    val_windows = 256                       # validation windows for the one-step loss
+    val_rollouts = 1                        # validation trajectories rolled out
+    rollout_steps = 0                       # 0 = full rollouts
+    metrics_stride = 10                     # e_kin / sinkhorn frame stride (LagrangeBench)
+    test_at_end = true                      # roll out the test split when training ends
+    [log]
+    out = "runs/train/gns"                  # run folder: checkpoints/, tensorboard/, rollouts/
+    checkpoint_every = 10_000
+    keep_checkpoints = 3
+    tensorboard = true
+    images = true                           # rollout pictures and animations
+    progress = true                         # tqdm progress bar
+    print_every = 0                         # also print the loss every this many steps (0 = never)
+
+Overrides are ``section.key=value`` strings with TOML values, e.g. ``train.steps=10``,
+``model.preset="gns-5-64"`` (strings may omit the quotes).
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from .features import DEFAULT_NOISE_STD
+from .model import ModelConfig
+
+PRESETS = {
+    "gns-10-128": {},
+    "gns-5-64": {"latent_size": 64, "hidden_size": 64, "message_passing_steps": 5},
+}
+
+REQUIRED = object()
+SCHEMA: dict[str, dict] = {
+    "data": {"path": REQUIRED, "layout": "auto", "noise_std": DEFAULT_NOISE_STD, "connectivity_radius": 0.0},
+    "model": {
+        "preset": "gns-10-128",
+        "latent_size": None,
+        "hidden_size": None,
+        "hidden_layers": None,
+        "message_passing_steps": None,
+        "embedding_size": None,
+        "num_particle_types": None,
+        "input_length": None,
+        "graph_backend": "auto",
+    },
+    "train": {
+        "steps": 1_000_000,
+        "batch_size": 2,
+        "lr_init": 1e-4,
+        "lr_final": 1e-6,
+        "lr_decay_rate": 0.1,
+        "lr_decay_steps": 5_000_000,
+        "grad_clip": 0.0,
+        "seed": 0,
+        "device": "cpu",
+        "threads": 0,
+        "pushforward_steps": [0],
+        "pushforward_unrolls": [0],
+        "pushforward_probs": [1.0],
+    },
+    "eval": {
+        "every": 10_000,
+        "val_windows": 256,
+        "val_rollouts": 1,
+        "rollout_steps": 0,
+        "metrics_stride": 10,
+        "test_at_end": True,
+    },
+    "log": {
+        "out": "runs/train/gns",
+        "checkpoint_every": 10_000,
+        "keep_checkpoints": 3,
+        "tensorboard": True,
+        "images": True,
+        "progress": True,
+        "print_every": 0,
+    },
+}
+_NUMBER = (int, float)
+_TYPES = {
+    "data.path": str, "data.layout": str, "data.noise_std": _NUMBER, "data.connectivity_radius": _NUMBER,
+    "model.preset": str, "model.graph_backend": str,
+    "train.lr_init": _NUMBER, "train.lr_final": _NUMBER, "train.lr_decay_rate": _NUMBER,
+    "train.grad_clip": _NUMBER, "train.device": str, "train.pushforward_steps": list,
+    "train.pushforward_unrolls": list, "train.pushforward_probs": list,
+    "eval.test_at_end": bool, "log.out": str, "log.tensorboard": bool, "log.images": bool, "log.progress": bool,
+}
+_INTS = {
+    "train.steps", "train.batch_size", "train.lr_decay_steps", "train.seed", "train.threads",
+    "eval.every", "eval.val_windows", "eval.val_rollouts", "eval.rollout_steps", "eval.metrics_stride",
+    "log.checkpoint_every", "log.keep_checkpoints", "log.print_every",
+    "model.latent_size", "model.hidden_size", "model.hidden_layers", "model.message_passing_steps",
+    "model.embedding_size", "model.num_particle_types", "model.input_length",
+}
+
+
+def parse_override(text: str) -> tuple[list[str], object]:
+    """``"train.steps=10"`` -> ``(["train", "steps"], 10)``; a value that is not TOML is a string."""
+    if "=" not in text:
+        raise ValueError(f"override {text!r} must look like section.key=value")
+    key, value = text.split("=", 1)
+    parts = key.strip().split(".")
+    if len(parts) != 2 or not all(parts):
+        raise ValueError(f"override key {key!r} must be section.key, e.g. train.steps")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return parts, parsed
+
+
+def resolve(raw: dict, overrides=()) -> dict:
+    """Validated config: defaults filled, overrides applied; errors name the key."""
+    raw = copy.deepcopy(raw)
+    for text in overrides:
+        (section, key), value = parse_override(text)
+        raw.setdefault(section, {})
+        if not isinstance(raw[section], dict):
+            raise ValueError(f"{section} must be a table")
+        raw[section][key] = value
+    unknown = sorted(set(raw) - set(SCHEMA))
+    if unknown:
+        raise ValueError(f"unknown config section(s) {unknown}; known: {sorted(SCHEMA)}")
+    out = {}
+    for section, defaults in SCHEMA.items():
+        given = raw.get(section, {})
+        if not isinstance(given, dict):
+            raise ValueError(f"{section} must be a table")
+        bad = sorted(set(given) - set(defaults))
+        if bad:
+            raise ValueError(f"unknown key(s) {[f'{section}.{k}' for k in bad]}; known: {sorted(defaults)}")
+        values = {}
+        for key, default in defaults.items():
+            name = f"{section}.{key}"
+            value = given.get(key, default)
+            if value is REQUIRED:
+                raise ValueError(f"{name} is required")
+            if value is not None:
+                _check_type(name, value)
+            values[key] = value
+        out[section] = values
+    _check_values(out)
+    return out
+
+
+def _check_type(name: str, value) -> None:
+    if name in _INTS:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+        if value < 0:
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
+        return
+    want = _TYPES.get(name)
+    if want is None:
+        return
+    if want is _NUMBER:
+        if isinstance(value, bool) or not isinstance(value, _NUMBER):
+            raise ValueError(f"{name} must be a number, got {value!r}")
+    elif not isinstance(value, want):
+        raise ValueError(f"{name} must be a {want.__name__}, got {value!r}")
+
+
+def _check_values(c: dict) -> None:
+    if c["data"]["layout"] not in ("auto", "npz", "h5"):
+        raise ValueError(f"data.layout must be 'auto', 'npz' or 'h5', got {c['data']['layout']!r}")
+    if c["data"]["noise_std"] < 0:
+        raise ValueError(f"data.noise_std must be >= 0, got {c['data']['noise_std']}")
+    if c["model"]["preset"] not in PRESETS:
+        raise ValueError(f"model.preset must be one of {sorted(PRESETS)}, got {c['model']['preset']!r}")
+    t = c["train"]
+    if t["steps"] < 1:
+        raise ValueError("train.steps must be >= 1")
+    if t["batch_size"] < 1:
+        raise ValueError("train.batch_size must be >= 1")
+    if not (t["lr_init"] > 0 and t["lr_final"] >= 0 and t["lr_final"] <= t["lr_init"]):
+        raise ValueError(f"need 0 <= train.lr_final <= train.lr_init and lr_init > 0, got {t['lr_init']}, "
+                         f"{t['lr_final']}")
+    if not 0 < t["lr_decay_rate"] <= 1 or t["lr_decay_steps"] < 1:
+        raise ValueError("train.lr_decay_rate must lie in (0, 1] and train.lr_decay_steps be >= 1")
+    n = len(t["pushforward_steps"])
+    if not (n == len(t["pushforward_unrolls"]) == len(t["pushforward_probs"])) or n == 0:
+        raise ValueError("train.pushforward_steps, pushforward_unrolls and pushforward_probs must have the same "
+                         "non-zero length")
+    if any((not isinstance(u, int)) or u < 0 for u in t["pushforward_unrolls"]):
+        raise ValueError(f"train.pushforward_unrolls must be integers >= 0, got {t['pushforward_unrolls']}")
+    if any((not isinstance(p, _NUMBER)) or p < 0 for p in t["pushforward_probs"]) or t["pushforward_probs"][0] <= 0:
+        raise ValueError(f"train.pushforward_probs must be >= 0 with the first > 0, got {t['pushforward_probs']}")
+    if list(t["pushforward_steps"]) != sorted(t["pushforward_steps"]):
+        raise ValueError(f"train.pushforward_steps must be ascending, got {t['pushforward_steps']}")
+    if c["eval"]["metrics_stride"] < 1:
+        raise ValueError("eval.metrics_stride must be >= 1")
+    model_config(c)  # validates the sizes
+
+
+def model_config(c: dict) -> ModelConfig:
+    """The :class:`ModelConfig` of a resolved config (preset, then explicit keys)."""
+    sizes = dict(PRESETS[c["model"]["preset"]])
+    for key in ModelConfig.__dataclass_fields__:
+        if c["model"].get(key) is not None:
+            sizes[key] = c["model"][key]
+    try:
+        return ModelConfig(**sizes)
+    except ValueError:
+        raise
+    except TypeError as exc:  # pragma: no cover - a key mismatch is a programming error
+        raise ValueError(str(exc)) from None
+
+
+def load(path: str | os.PathLike, overrides=()) -> dict:
+    """Read a TOML config and resolve it (:func:`resolve`)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"config file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return resolve(raw, overrides)

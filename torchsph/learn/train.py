@@ -1,0 +1,665 @@
+"""Training and evaluation of GNS learned simulators (``torchsph train CONFIG``, ``train/gns.py``).
+
+Entry points:
+
+* :func:`train_from_config` -- train (or resume) the run described by a TOML config
+  (:mod:`.config`), validating on the way and rolling out the test split at the end;
+* :func:`rollout_from_checkpoint` -- roll a trained model out over a split, write the
+  rollouts and the metrics table with the baselines;
+* :class:`Trainer` -- the same pieces for programs and tests.
+
+One training step (GNS, Sanchez-Gonzalez et al. 2020):
+
+1. the global batch of ``train.batch_size`` windows is drawn from a per-epoch permutation
+   seeded by ``(train.seed, epoch)``; under DDP rank ``r`` of ``W`` takes the ``r``-th
+   slice of ``batch_size / W`` windows;
+2. optional pushforward (LagrangeBench): ``u`` unrolls drawn per step (same on every
+   rank) are predicted without gradient and replace the input window;
+3. random-walk noise (:func:`~.features.random_walk_noise`) on non-kinematic particles,
+   drawn per window from a generator seeded by ``(seed, step, slot in the global
+   batch)`` -- so the noise does not depend on the number of ranks or on a resume;
+   the target position is shifted by the last frame's noise;
+4. loss = sum over non-kinematic particles of the squared error of the normalised
+   acceleration (summed over components), divided by the number of non-kinematic
+   particles in the **global** batch; Adam; learning rate
+   ``lr_final + (lr_init - lr_final) * lr_decay_rate ** (step / lr_decay_steps)``.
+
+Because every rank divides by the global particle count (and DDP averages gradients),
+``W`` ranks give the same loss curve as one rank with the same global batch, up to
+float summation order. Checkpoints hold model, optimiser, scheduler, step and RNG
+states and are loaded with ``torch.load(weights_only=True)``; the data order and noise
+derive from the step, so a resumed run repeats the losses of an uninterrupted one.
+
+Run folder ``log.out``: ``checkpoints/step_XXXXXXXX.pt``, ``tensorboard/``,
+``rollouts/<split>/``, ``metrics_<split>.json``, ``config.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import config as config_mod
+from . import metrics as M
+from .data import DatasetFolder, collate, evenly_spaced
+from .features import Geometry, Normalization, random_walk_noise
+from .model import LearnedSimulator, ModelConfig
+from .rollout import baseline_rollout, model_rollout, write_rollout
+
+CHECKPOINT_FORMAT = 1
+BASELINES = ("constant_velocity", "constant_acceleration")
+#: Training losses kept in a checkpoint (the most recent ones; TensorBoard has them all).
+HISTORY_KEPT = 10_000
+
+
+# --------------------------------------------------------------------------- distributed
+class Dist:
+    """``torch.distributed`` from ``torchrun``'s environment (``RANK``, ``WORLD_SIZE``,
+    ``LOCAL_RANK``), or a single process. gloo on CPU, NCCL on CUDA."""
+
+    def __init__(self, device: str = "cpu"):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        self.device = torch.device(device)
+        if self.device.type == "cuda":
+            if not torch.cuda.is_available():
+                raise ValueError("train.device is 'cuda' but torch.cuda.is_available() is False")
+            if self.device.index is None:
+                self.device = torch.device("cuda", self.local_rank)
+            torch.cuda.set_device(self.device)
+        self.active = self.world > 1
+        self.owned = False
+        if self.active and not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend="nccl" if self.device.type == "cuda" else "gloo")
+            self.owned = True
+
+    def sum(self, t: torch.Tensor) -> torch.Tensor:
+        """All-reduced sum of a tensor (a copy; unchanged in one process)."""
+        if not self.active:
+            return t
+        t = t.detach().clone()
+        torch.distributed.all_reduce(t)
+        return t
+
+    def barrier(self) -> None:
+        if self.active:
+            torch.distributed.barrier()
+
+    def broadcast_object(self, obj):
+        if not self.active:
+            return obj
+        box = [obj]
+        torch.distributed.broadcast_object_list(box, src=0)
+        return box[0]
+
+    def close(self) -> None:
+        if self.owned and torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+
+
+# --------------------------------------------------------------------------- schedule, sampling
+def learning_rate(step: int, t: dict) -> float:
+    """``lr_final + (lr_init - lr_final) * lr_decay_rate ** (step / lr_decay_steps)`` (GNS)."""
+    return t["lr_final"] + (t["lr_init"] - t["lr_final"]) * t["lr_decay_rate"] ** (step / t["lr_decay_steps"])
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1, np.uint64)[0] >> 1)
+
+
+class WindowSampler:
+    """Global batches of window indices: consecutive slices of per-epoch permutations
+    (``numpy`` PCG64 seeded by ``(seed, epoch)``), a pure function of the step."""
+
+    def __init__(self, num_windows: int, batch_size: int, seed: int):
+        if num_windows < 1:
+            raise ValueError("the training split has no window (trajectories shorter than the input length?)")
+        self.n = num_windows
+        self.batch_size = batch_size
+        self.seed = seed
+        self._perm: tuple[int, np.ndarray] | None = None
+
+    def _permutation(self, epoch: int) -> np.ndarray:
+        if self._perm is None or self._perm[0] != epoch:
+            self._perm = (epoch, np.random.default_rng([self.seed, epoch]).permutation(self.n))
+        return self._perm[1]
+
+    def batch(self, step: int) -> list[int]:
+        out = []
+        for pos in range(step * self.batch_size, (step + 1) * self.batch_size):
+            out.append(int(self._permutation(pos // self.n)[pos % self.n]))
+        return out
+
+
+def pushforward_unrolls(step: int, t: dict) -> int:
+    """Unrolls for ``step``: stages ``i`` with ``pushforward_steps[i] <= step`` are open;
+    ``pushforward_unrolls[:i+1]`` drawn with weights ``pushforward_probs[:i+1]`` by a
+    generator seeded by ``(seed, step)``."""
+    stages = [i for i, s in enumerate(t["pushforward_steps"]) if s <= step] or [0]
+    n = stages[-1] + 1
+    unrolls = t["pushforward_unrolls"][:n]
+    if max(unrolls) == 0:
+        return 0
+    probs = np.asarray(t["pushforward_probs"][:n], dtype=np.float64)
+    rng = np.random.default_rng(_seed(t["seed"], step, 7))
+    return int(unrolls[int(rng.choice(n, p=probs / probs.sum()))])
+
+
+# --------------------------------------------------------------------------- checkpoints
+def _rng_state() -> dict:
+    state = {"torch": torch.get_rng_state(), "python": _py_state_to_list(random.getstate())}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _py_state_to_list(s):
+    return [s[0], list(s[1]), s[2]]
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_checkpoint(path: Path, payload: dict) -> None:
+    """Atomic ``torch.save`` (tmp file then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """``torch.load(path, weights_only=True, map_location="cpu")``."""
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def find_checkpoint(run_or_file: str | os.PathLike) -> Path | None:
+    """The newest ``checkpoints/step_*.pt`` of a run folder, the file itself, or ``None``."""
+    p = Path(run_or_file)
+    if p.is_file():
+        return p
+    files = sorted((p / "checkpoints").glob("step_*.pt"))
+    return files[-1] if files else None
+
+
+def model_from_checkpoint(payload: dict, device="cpu", graph_backend: str | None = None) -> LearnedSimulator:
+    """Rebuild the :class:`LearnedSimulator` stored in a checkpoint payload."""
+    g = payload["geometry"]
+    model = LearnedSimulator(
+        ModelConfig(**payload["model_config"]),
+        Normalization(**payload["normalization"]),
+        Geometry(tuple(map(tuple, g["bounds"])), tuple(g["periodic"]), g["radius"]),
+        graph_backend=graph_backend or payload["config"]["model"]["graph_backend"],
+    )
+    model.load_state_dict(payload["model"])
+    return model.to(device)
+
+
+# --------------------------------------------------------------------------- trainer
+class Trainer:
+    """A training run (see the module docstring).
+
+    Args:
+        cfg: resolved config (:func:`.config.resolve`).
+        resume: continue from the newest checkpoint in ``log.out`` when there is one
+            (``False`` refuses a run folder that already has checkpoints).
+    """
+
+    def __init__(self, cfg: dict, resume: bool = True):
+        self.cfg = cfg
+        t = cfg["train"]
+        if t["threads"]:
+            torch.set_num_threads(t["threads"])
+        self.dist = Dist(t["device"])
+        self.device = self.dist.device
+        if t["batch_size"] % self.dist.world:
+            raise ValueError(
+                f"train.batch_size={t['batch_size']} must be divisible by the number of ranks ({self.dist.world})"
+            )
+        self.local_batch = t["batch_size"] // self.dist.world
+        self.out = Path(cfg["log"]["out"])
+        d = cfg["data"]
+        self.folder = DatasetFolder(d["path"], d["layout"])
+        self.model_config = config_mod.model_config(cfg)
+        self.normalization = self.folder.normalization(d["noise_std"])
+        self.geometry = self.folder.geometry(d["connectivity_radius"] or None)
+        self.max_unroll = max(t["pushforward_unrolls"])
+        L = self.model_config.input_length
+        self.train_windows = self.folder.windows("train", L, extra=self.max_unroll)
+        self.sampler = WindowSampler(len(self.train_windows), t["batch_size"], t["seed"])
+        self.valid_split = "valid" if self.folder.has_split("valid") else None
+        torch.manual_seed(t["seed"])
+        self.model = LearnedSimulator(
+            self.model_config, self.normalization, self.geometry, graph_backend=cfg["model"]["graph_backend"]
+        ).to(self.device)
+        self.ddp = None
+        if self.dist.active:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.ddp = DistributedDataParallel(self.model, device_ids=ids)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=t["lr_init"])
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda s: learning_rate(s, t) / t["lr_init"]
+        )
+        self.step = 0
+        self.history: list[tuple[int, float]] = []
+        self.writer = None
+        self._last_eval: dict = {}
+        ckpt = find_checkpoint(self.out) if self.out.exists() else None
+        if ckpt is not None:
+            if not resume:
+                raise ValueError(f"log.out {self.out} already holds checkpoints; resume it or choose another log.out")
+            self.resume_from(ckpt)
+
+    # ------------------------------------------------------------------ state
+    def payload(self) -> dict:
+        n = self.normalization
+        g = self.geometry
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "step": self.step,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "rng": _rng_state(),
+            "config": self.cfg,
+            "model_config": dict(vars(self.model_config)),
+            "normalization": {
+                "vel_mean": list(n.vel_mean), "vel_std": list(n.vel_std), "acc_mean": list(n.acc_mean),
+                "acc_std": list(n.acc_std), "noise_std": n.noise_std,
+            },
+            "geometry": {"bounds": [list(b) for b in g.bounds], "periodic": list(g.periodic), "radius": g.radius},
+            "metadata": self.folder.metadata,
+            "history": [list(h) for h in self.history[-HISTORY_KEPT:]],
+        }
+
+    def save(self) -> Path:
+        path = self.out / "checkpoints" / f"step_{self.step:08d}.pt"
+        if self.dist.rank == 0:
+            save_checkpoint(path, self.payload())
+            keep = self.cfg["log"]["keep_checkpoints"]
+            files = sorted((self.out / "checkpoints").glob("step_*.pt"))
+            for old in files[: max(0, len(files) - max(1, keep))]:
+                old.unlink()
+        self.dist.barrier()
+        return path
+
+    def resume_from(self, path: Path) -> None:
+        payload = load_checkpoint(path)
+        if payload.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{path}: checkpoint format {payload.get('format')} is not {CHECKPOINT_FORMAT}")
+        old, new = payload["config"], self.cfg
+        fixed = {"data": (), "model": (), "train": ("steps", "threads", "device")}
+        for section, free in fixed.items():
+            a = {k: v for k, v in old[section].items() if k not in free}
+            b = {k: v for k, v in new[section].items() if k not in free}
+            if a != b:
+                diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+                raise ValueError(
+                    f"{path} was trained with other {section} settings ({[f'{section}.{k}' for k in diff]}); "
+                    f"resume with the same config or choose another log.out"
+                )
+        self.model.load_state_dict(payload["model"])
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.scheduler.load_state_dict(payload["scheduler"])
+        _set_rng_state(payload["rng"])
+        self.step = int(payload["step"])
+        self.history = [(int(s), float(v)) for s, v in payload.get("history", [])]
+
+    # ------------------------------------------------------------------ one step
+    def _noise(self, counts: list[int], step: int, first_slot: int) -> torch.Tensor:
+        L, dim = self.model_config.input_length, self.geometry.dim
+        parts = []
+        for j, n in enumerate(counts):
+            g = torch.Generator().manual_seed(_seed(self.cfg["train"]["seed"], step, first_slot + j))
+            parts.append(random_walk_noise((n, L, dim), self.normalization.noise_std, g))
+        return torch.cat(parts).to(self.device)
+
+    def batch_loss(self, items: list[dict], step: int, first_slot: int, noise: bool = True, unrolls: int = 0):
+        """``(sum of per-particle losses, non-kinematic count, per-particle loss (N,))`` of a batch.
+
+        Pushforward ``unrolls`` run without gradient (module docstring)."""
+        L = self.model_config.input_length
+        b = collate(items)
+        frames = torch.cat([b["positions"], b["target"][:, None]], dim=1).to(self.device)  # (N, L+U+1, dim)
+        types = b["particle_type"].to(self.device)
+        kin = b["kinematic"].to(self.device)
+        batch = b["batch"].to(self.device)
+        seq = frames[:, :L]
+        if unrolls:
+            with torch.no_grad():
+                for k in range(unrolls):
+                    p = self.model.predict_positions(seq, types, batch)
+                    p = torch.where(kin[:, None], frames[:, L + k], p)
+                    seq = torch.cat([seq[:, 1:], p[:, None]], dim=1)
+        target = frames[:, L + unrolls]
+        if noise and self.normalization.noise_std > 0:
+            n = self._noise(b["counts"], step, first_slot) * (~kin)[:, None, None]
+            seq = seq + n
+            target = target + n[:, -1]
+        net = self.ddp if self.ddp is not None else self.model
+        pred = net(seq, types, batch)
+        tgt = self.model.target_normalized_acceleration(target, seq)
+        per = ((pred - tgt) ** 2).sum(-1)
+        mask = ~kin
+        return (per * mask).sum(), mask.sum(), per
+
+    def train_step(self) -> float:
+        """One optimiser step; returns the global batch loss."""
+        t = self.cfg["train"]
+        step = self.step
+        indices = self.sampler.batch(step)
+        first = self.dist.rank * self.local_batch
+        items = [self.train_windows[i] for i in indices[first : first + self.local_batch]]
+        unrolls = pushforward_unrolls(step, t)
+        self.model.train()
+        local_sum, local_count, _ = self.batch_loss(items, step, first, noise=True, unrolls=unrolls)
+        count = self.dist.sum(local_count.to(torch.float64))
+        if not float(count) > 0:
+            raise ValueError("a training batch has no non-kinematic particle: nothing to learn")
+        loss = local_sum / count.to(local_sum.dtype) * self.dist.world
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        clip = t["grad_clip"] if t["grad_clip"] > 0 else math.inf
+        self.grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip))
+        self.optimizer.step()
+        self.scheduler.step()
+        value = float(self.dist.sum(local_sum.detach().to(torch.float64)) / count)
+        if not math.isfinite(value):
+            raise FloatingPointError(f"training loss became {value} at step {step}")
+        self.history.append((step, value))
+        self.step += 1
+        return value
+
+    # ------------------------------------------------------------------ evaluation
+    @torch.no_grad()
+    def validation_loss(self, windows: int | None = None) -> dict[str, float]:
+        """One-step loss on evenly spaced validation windows without noise, and the loss of
+        predicting the mean acceleration (normalised target 0) on the same windows."""
+        if self.valid_split is None:
+            return {}
+        ds = self.folder.windows(self.valid_split, self.model_config.input_length)
+        idx = evenly_spaced(len(ds), self.cfg["eval"]["val_windows"] if windows is None else windows)
+        if not idx:
+            return {}
+        self.model.eval()
+        total = base = count = 0.0
+        bs = max(1, self.cfg["train"]["batch_size"])
+        for start in range(0, len(idx), bs):
+            items = [ds[i] for i in idx[start : start + bs]]
+            b = collate(items)
+            pos = b["positions"].to(self.device)
+            types = b["particle_type"].to(self.device)
+            mask = ~b["kinematic"].to(self.device)
+            pred = self.model(pos, types, b["batch"].to(self.device))
+            tgt = self.model.target_normalized_acceleration(b["target"].to(self.device), pos)
+            total += float((((pred - tgt) ** 2).sum(-1) * mask).sum())
+            base += float(((tgt**2).sum(-1) * mask).sum())
+            count += float(mask.sum())
+        loss, mean_loss = total / count, base / count
+        return {"loss": loss, "loss_mean_predictor": mean_loss, "loss_ratio": loss / mean_loss}
+
+    def evaluate_rollouts(self, split: str, limit: int | None = None, write: Path | None = None) -> dict:
+        """Roll out the model and the baselines on ``split`` (the first ``limit`` trajectories);
+        optionally write the rollouts under ``write``. Returns per-method averaged metrics,
+        per-trajectory rows and the last rollout (for pictures)."""
+        return evaluate_rollouts(
+            self.model, self.folder, split, limit=limit, steps=self.cfg["eval"]["rollout_steps"] or None,
+            stride=self.cfg["eval"]["metrics_stride"], write=write,
+        )
+
+    # ------------------------------------------------------------------ loop
+    def _open_writer(self):
+        if self.dist.rank != 0 or not self.cfg["log"]["tensorboard"]:
+            return None
+        from torch.utils.tensorboard import SummaryWriter
+
+        return SummaryWriter(log_dir=str(self.out / "tensorboard"), purge_step=self.step if self.step else None)
+
+    def _log_eval(self, step: int) -> dict:
+        e = self.cfg["eval"]
+        out = {}
+        val = self.validation_loss()
+        for k, v in val.items():
+            out[f"val/{k}"] = v
+        if self.valid_split is not None and e["val_rollouts"] > 0:
+            res = self.evaluate_rollouts(self.valid_split, limit=e["val_rollouts"])
+            for k, v in res["methods"]["gns"].items():
+                out[f"val_rollout/{k}"] = v
+            if self.writer is not None and self.cfg["log"]["images"]:
+                self._log_images(res["last"], step)
+        if self.writer is not None:
+            for k, v in out.items():
+                self.writer.add_scalar(k, v, step)
+            self.writer.flush()
+        self._last_eval = out
+        return out
+
+    def _log_images(self, last: dict, step: int) -> None:
+        import matplotlib.pyplot as plt
+
+        from . import plots
+
+        pred, truth, kin = last["predicted"], last["truth"], last["kinematic"]
+        bounds = self.geometry.bounds
+        dt = self.folder.frame_dt
+        L = self.model_config.input_length
+        for name, frame in (("early", min(19, pred.shape[0] - 1)), ("end", pred.shape[0] - 1)):
+            fig = plots.side_by_side(pred, truth, frame, bounds, kin, dt, L)
+            self.writer.add_figure(f"rollout/side_by_side_{name}", fig, step)
+            plt.close(fig)
+        frames = plots.animation_frames(pred, truth, bounds, kin, dt, L, max_frames=30)
+        plots.add_gif(self.writer, "rollout/animation", frames, step)
+
+    def run(self, steps: int | None = None) -> dict:
+        """Train until ``train.steps`` (or ``steps``) total steps; evaluate; return a summary."""
+        total = self.cfg["train"]["steps"] if steps is None else steps
+        lg, e = self.cfg["log"], self.cfg["eval"]
+        rank0 = self.dist.rank == 0
+        if rank0:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.json").write_text(json.dumps(self.cfg, indent=2, sort_keys=True))
+        self.writer = self._open_writer()
+        bar = None
+        if rank0 and lg["progress"] and self.step < total:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=self.step, desc="train", unit="step", dynamic_ncols=True, file=sys.stderr)
+        t0 = time.perf_counter()
+        start = self.step
+        try:
+            while self.step < total:
+                lr = self.optimizer.param_groups[0]["lr"]
+                loss = self.train_step()
+                s = self.step  # steps done
+                if self.writer is not None:
+                    self.writer.add_scalar("train/loss", loss, s)
+                    self.writer.add_scalar("train/lr", lr, s)
+                    self.writer.add_scalar("train/grad_norm", self.grad_norm, s)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{loss:.4f}", lr=f"{lr:.2e}", refresh=False)
+                if rank0 and lg["print_every"] and s % lg["print_every"] == 0:
+                    print(f"step {s} loss {loss:.6f} lr {lr:.3e} grad_norm {self.grad_norm:.3e}", flush=True)
+                if e["every"] and s % e["every"] == 0 and s < total:
+                    if rank0:
+                        ev = self._log_eval(s)
+                        if bar is not None and "val/loss" in ev:
+                            bar.set_postfix(loss=f"{loss:.4f}", val=f"{ev['val/loss']:.4f}", refresh=False)
+                    self.dist.barrier()
+                if lg["checkpoint_every"] and s % lg["checkpoint_every"] == 0 and s < total:
+                    self.save()
+            train_time = time.perf_counter() - t0
+            if bar is not None:
+                bar.close()
+                bar = None
+            if start < total or not find_checkpoint(self.out):
+                self.save()
+            summary = {"step": self.step, "train_time_s": train_time, "steps_run": self.step - start,
+                       "final_loss": self.history[-1][1] if self.history else None}
+            if rank0:
+                if e["every"] or e["test_at_end"]:
+                    summary["validation"] = self._log_eval(self.step)
+                if e["test_at_end"] and self.folder.has_split("test"):
+                    res = evaluate_split(self.model, self.folder, "test", self.out, self.cfg)
+                    summary["test"] = res["methods"]
+                    if self.writer is not None:
+                        for method, m in res["methods"].items():
+                            for k, v in m.items():
+                                self.writer.add_scalar(f"test/{method}/{k}", v, self.step)
+                if self.writer is not None:
+                    self._log_hparams(summary)
+            self.dist.barrier()
+            return summary
+        finally:
+            if bar is not None:
+                bar.close()
+            if self.writer is not None:
+                self.writer.close()
+                self.writer = None
+
+    def _log_hparams(self, summary: dict) -> None:
+        c = self.cfg
+        hp = {f"model/{k}": v for k, v in vars(self.model_config).items()}
+        hp.update({f"train/{k}": c["train"][k] for k in ("batch_size", "lr_init", "lr_final", "lr_decay_steps",
+                                                           "seed")})
+        hp["data/noise_std"] = c["data"]["noise_std"]
+        hp["data/path"] = str(c["data"]["path"])
+        hp["train/steps"] = self.step
+        metrics = {}
+        for k, v in (summary.get("validation") or {}).items():
+            metrics[f"hparam/{k}"] = v
+        for k, v in (summary.get("test") or {}).get("gns", {}).items():
+            metrics[f"hparam/test_{k}"] = v
+        if metrics:
+            self.writer.add_hparams(hp, metrics, run_name="hparams")
+
+    def close(self) -> None:
+        self.dist.close()
+
+
+# --------------------------------------------------------------------------- evaluation
+def evaluate_rollouts(
+    model: LearnedSimulator,
+    folder: DatasetFolder,
+    split: str,
+    limit: int | None = None,
+    steps: int | None = None,
+    stride: int = 10,
+    write: Path | None = None,
+    baselines=BASELINES,
+) -> dict:
+    """Roll out ``model`` and ``baselines`` over the trajectories of ``split``.
+
+    Returns ``{"methods": {name: averaged metrics}, "per_trajectory": {name: [metrics]},
+    "last": {"predicted", "truth", "kinematic"}}``. Model metrics also hold ``nan_free``
+    (1.0 when no rollout produced a non-finite position) and ``inside_min`` /
+    ``inside_mean`` (the smallest / mean fraction of particles within ``bounds`` over all
+    frames of all rollouts).
+    """
+    model.eval()
+    ds = folder.trajectories(split)
+    n = len(ds) if limit is None else min(limit, len(ds))
+    L = model.config.input_length
+    geometry = model.geometry
+    lengths = geometry.box.lengths if geometry.box is not None else None
+    per = {"gns": []}
+    per.update({b: [] for b in baselines})
+    inside, finite, last = [], True, None
+    for i in range(n):
+        item = ds[i]
+        pos, types, kin = item["positions"], item["particle_type"], item["kinematic"]
+        pred = model_rollout(model, pos, types, kin, steps)
+        truth = pos[L : L + pred.shape[0]]
+        ok = bool(torch.isfinite(pred).all())
+        finite &= ok
+        frac = geometry.inside(torch.nan_to_num(pred, nan=float("inf"))).to(torch.float64).mean(1)
+        inside.append(frac.numpy())
+        kw = {"frame_dt": folder.frame_dt, "dx": folder.dx, "stride": stride, "lengths": lengths}
+        pn, tn = pred.numpy(), truth.numpy()
+        per["gns"].append(M.rollout_metrics(np.nan_to_num(pn, nan=1e6), tn, **kw))
+        for b in baselines:
+            bp = baseline_rollout(b, pos, kin, L, geometry, steps)
+            per[b].append(M.rollout_metrics(bp.numpy(), tn, **kw))
+        if write is not None:
+            write_rollout(
+                write, f"{split}_{i:03d}", pn, tn, pos[:L].numpy(), types.numpy(), folder.metadata,
+                extra={"metrics": per["gns"][-1]},
+            )
+        last = {"predicted": pn, "truth": tn, "kinematic": kin.numpy()}
+    methods = {name: M.average(rows) for name, rows in per.items()}
+    all_inside = np.concatenate(inside) if inside else np.ones(1)
+    methods["gns"].update(nan_free=1.0 if finite else 0.0, inside_min=float(all_inside.min()),
+                          inside_mean=float(all_inside.mean()))
+    return {"methods": methods, "per_trajectory": per, "last": last, "trajectories": n}
+
+
+def evaluate_split(model, folder: DatasetFolder, split: str, out: Path, cfg: dict, quiet: bool = False) -> dict:
+    """Full evaluation of ``split``: rollouts to ``out/rollouts/<split>/``, ``out/metrics_<split>.json``,
+    the table printed unless ``quiet``."""
+    out = Path(out)
+    res = evaluate_rollouts(
+        model, folder, split, steps=cfg["eval"]["rollout_steps"] or None, stride=cfg["eval"]["metrics_stride"],
+        write=out / "rollouts" / split,
+    )
+    report = {"split": split, "trajectories": res["trajectories"], "methods": res["methods"],
+              "per_trajectory": res["per_trajectory"], "sinkhorn": M.sinkhorn_available()}
+    (out / f"metrics_{split}.json").write_text(json.dumps(report, indent=2, sort_keys=True))
+    if not quiet:
+        print(f"{split}: {res['trajectories']} rollouts (metrics in m^2; e_kin in (m^{folder.dim + 2}/s^2)^2)")
+        print(M.format_table(res["methods"]))
+        if not M.sinkhorn_available():
+            print("(sinkhorn not computed: install the optional 'pot' package)")
+    return res
+
+
+# --------------------------------------------------------------------------- entry points
+def train_from_config(path: str | os.PathLike, overrides=(), resume: bool = True) -> dict:
+    """Train (or resume) the run of a TOML config with ``section.key=value`` overrides;
+    returns the summary (final step, loss, validation and test metrics)."""
+    cfg = config_mod.load(path, overrides)
+    trainer = Trainer(cfg, resume=resume)
+    try:
+        summary = trainer.run()
+        summary["history"] = trainer.history
+        return summary
+    finally:
+        trainer.close()
+
+
+def rollout_from_checkpoint(
+    checkpoint: str | os.PathLike,
+    split: str = "test",
+    out: str | os.PathLike | None = None,
+    data_path: str | os.PathLike | None = None,
+    steps: int = 0,
+    device: str = "cpu",
+    quiet: bool = False,
+) -> dict:
+    """Roll a checkpoint (file or run folder) out over ``split`` of its dataset (or ``data_path``);
+    write rollouts and metrics under ``out`` (default: the run folder)."""
+    ckpt = find_checkpoint(checkpoint)
+    if ckpt is None:
+        raise FileNotFoundError(f"no checkpoint at {checkpoint} (a .pt file or a run folder with checkpoints/)")
+    payload = load_checkpoint(ckpt)
+    cfg = payload["config"]
+    folder = DatasetFolder(data_path or cfg["data"]["path"], cfg["data"]["layout"])
+    model = model_from_checkpoint(payload, device)
+    cfg = dict(cfg, eval=dict(cfg["eval"], rollout_steps=steps or cfg["eval"]["rollout_steps"]))
+    out = Path(out) if out is not None else (ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent)
+    return evaluate_split(model, folder, split, out, cfg, quiet=quiet)
