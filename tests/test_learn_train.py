@@ -22,6 +22,16 @@ TINY_MODEL = {"latent_size": 12, "hidden_size": 12, "hidden_layers": 1, "message
               "embedding_size": 3}
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny graphs run as fast on one thread, and one thread cannot oversubscribe a shared 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     folder = tmp_path_factory.mktemp("learn_train") / "synthetic"

@@ -46,17 +46,55 @@ from .io import sha256_file, write_json_atomic, write_npz
 from .report import Progress, write_tensorboard
 from .simulate import BatchRun, output_bounds, solver_config
 from .spec import DatasetSpec, load_spec, periodic_axes
-from .stats import RunningStats, frame_differences, merge_all, metadata_stats, trajectory_stats
+from .stats import (
+    RunningStats,
+    displacement_percentile,
+    frame_differences,
+    merge_all,
+    metadata_stats,
+    trajectory_stats,
+)
 
 CRASH_ENV = "TORCHSPH_GENERATE_CRASH"
 #: Tolerance of the post-write check on normalised accelerations.
 NORMALISATION_TOLERANCE = 1e-4
 #: GNS caps its graph at this many neighbours per particle; more is reported as a warning.
 GNS_NEIGHBOR_CAP = 128
+#: Data fit to learn from: GNS-style models assume a particle moves well under one connectivity
+#: radius per frame. The DISPLACEMENT_PERCENTILE-th percentile of the per-frame fluid displacement
+#: of every trajectory must not exceed MAX_DISPLACEMENT_FRACTION * connectivity_radius.
+MAX_DISPLACEMENT_FRACTION = 0.5
+DISPLACEMENT_PERCENTILE = 99.0
 
 
 class InjectedCrash(RuntimeError):
     """Raised at the point named by ``TORCHSPH_GENERATE_CRASH`` (tests only)."""
+
+
+class UnlearnableData(ValueError):
+    """A trajectory moves too far per frame for a graph of the connectivity radius (see
+    :data:`MAX_DISPLACEMENT_FRACTION`); nothing of it is written."""
+
+
+def check_displacement(spec: DatasetSpec, split: str, index: int, positions: np.ndarray, types: np.ndarray) -> float:
+    """The trajectory's displacement percentile over the connectivity radius; raises
+    :class:`UnlearnableData` (naming ``trajectory.write_every`` and ``output.connectivity_radius``)
+    when it exceeds :data:`MAX_DISPLACEMENT_FRACTION`."""
+    radius = spec["output"]["connectivity_radius"]
+    d = displacement_percentile(
+        positions, _fluid_mask(types), DISPLACEMENT_PERCENTILE, spec["box"]["size"], periodic_axes(spec)
+    )
+    ratio = d / radius
+    if ratio > MAX_DISPLACEMENT_FRACTION:
+        frame = spec.write_every * spec["solver"]["dt"]
+        raise UnlearnableData(
+            f"{split}/{index}: the {DISPLACEMENT_PERCENTILE:g}th percentile of the per-frame fluid displacement is "
+            f"{d:.4g} m = {ratio:.2f} x output.connectivity_radius ({radius:g} m), above the "
+            f"{MAX_DISPLACEMENT_FRACTION} a GNS-style model can learn from (a particle must move well under one "
+            f"radius per frame); lower trajectory.write_every (now {spec.write_every}, frame interval {frame:g} s) "
+            f"or raise output.connectivity_radius"
+        )
+    return ratio
 
 
 def _crash_point(name: str) -> None:
@@ -242,7 +280,9 @@ def generate(
                     progress.trajectories_done(len(indices), skipped=True)
                     continue
                 for i, (result, info) in zip(indices, _simulate_group(spec, split, indices, dist.device, progress)):
+                    fit = check_displacement(spec, split, i, result.positions, result.particle_type)
                     info.update(
+                        displacement_p99_over_radius=fit,
                         split=split,
                         index=i,
                         num_particles=int(result.positions.shape[1]),

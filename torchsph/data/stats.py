@@ -100,6 +100,19 @@ def frame_differences(positions: np.ndarray, box_size=None, periodic=None) -> tu
     return v, v[1:] - v[:-1]
 
 
+def displacement_percentile(
+    positions: np.ndarray, fluid_mask: np.ndarray, q: float = 99.0, box_size=None, periodic=None
+) -> float:
+    """The ``q``-th percentile (m) of the per-frame displacement ``|x[t+1] - x[t]|`` over all
+    frames and fluid particles of ``positions`` ``(T, N, dim)`` (minimum image where
+    ``periodic``); 0.0 without fluid or with one frame."""
+    mask = np.asarray(fluid_mask, dtype=bool)
+    if positions.shape[0] < 2 or not mask.any():
+        return 0.0
+    v, _ = frame_differences(np.asarray(positions)[:, mask], box_size, periodic)
+    return float(np.percentile(np.linalg.norm(v, axis=-1), q))
+
+
 def trajectory_stats(
     positions: np.ndarray, fluid_mask: np.ndarray, box_size=None, periodic=None
 ) -> tuple[RunningStats, RunningStats]:
