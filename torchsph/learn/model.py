@@ -82,6 +82,12 @@ class MLP(nn.Sequential):
             layers.append(nn.LayerNorm(out_size))
         super().__init__(*layers)
 
+    def rest(self, x: torch.Tensor) -> torch.Tensor:
+        """The MLP after its first linear layer, applied to that layer's output ``x``."""
+        for layer in list(self)[1:]:
+            x = layer(x)
+        return x
+
 
 class InteractionBlock(nn.Module):
     """One residual interaction-network step with sum aggregation."""
@@ -92,8 +98,16 @@ class InteractionBlock(nn.Module):
         self.node_mlp = MLP(2 * latent, hidden, layers, latent)
 
     def forward(self, h: torch.Tensor, e: torch.Tensor, senders: torch.Tensor, receivers: torch.Tensor):
-        """``h`` ``(N, latent)``, ``e`` ``(E, latent)``, ``senders``/``receivers`` ``(E,)`` -> ``(h', e')``."""
-        e_new = self.edge_mlp(torch.cat([e, h[receivers], h[senders]], dim=-1))
+        """``h`` ``(N, latent)``, ``e`` ``(E, latent)``, ``senders``/``receivers`` ``(E,)`` -> ``(h', e')``.
+
+        The edge MLP's first layer acts on ``[e, h_r, h_s]``; it is evaluated as
+        ``W_e e + (W_r h)[r] + (W_s h)[s] + b`` (the same layer, projecting the ``N`` nodes
+        instead of the ``E`` gathered copies), which saves most of its cost when ``E >> N``.
+        """
+        first = self.edge_mlp[0]
+        w_e, w_r, w_s = first.weight.split(h.shape[1], dim=1)
+        x = nn.functional.linear(e, w_e, first.bias) + (h @ w_r.t())[receivers] + (h @ w_s.t())[senders]
+        e_new = self.edge_mlp.rest(x)
         agg = torch.zeros_like(h).index_add_(0, receivers, e_new)
         h_new = self.node_mlp(torch.cat([h, agg], dim=-1))
         return h + h_new, e + e_new
