@@ -76,3 +76,16 @@ def test_generate_refuses_fast_frames_and_accepts_short_ones(tmp_path):
         assert not item["kinematic"].any()  # walls are not written by this spec
     geom = DatasetFolder(out).geometry()
     assert geom.radius == 0.05 and geom.periodic == (False, False)
+
+
+def test_benchmark_spec_parses():
+    from torchsph.data.families import sample_trajectory
+    from torchsph.data.spec import load_spec
+
+    for small in (False, True):
+        spec = load_spec("datasets/water_drop_bench_2d.toml", small=small)
+        init = sample_trajectory(spec, "train", 0)
+        assert spec.values["output"]["connectivity_radius"] == 0.045
+        assert init.positions.shape[1] == 2
+    full = load_spec("datasets/water_drop_bench_2d.toml")
+    assert full.split_sizes() == {"train": 8, "valid": 2, "test": 2} and full.frames == 150
