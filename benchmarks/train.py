@@ -2,7 +2,7 @@
 
     python benchmarks/train.py [--data runs/bench_train/data] [--out runs/bench_train/run] [--threads 2]
 
-1. Generates ``datasets/water_drop_bench_2d.toml`` (about 480 fluid particles, 8 train /
+1. Generates ``datasets/water_drop_bench_2d.toml`` (293-600 fluid particles, mean about 430; 8 train /
    2 valid / 2 test trajectories of 150 frames) with ``torchsph generate`` unless ``--data``
    already holds it (the generation time is reported apart from training).
 2. Trains a GNS-5-64 for 3,000 steps on ``--threads`` CPU threads (``train/configs/
