@@ -1,4 +1,5 @@
-"""Command line: ``torchsph simulate``, ``bench``, ``generate``, ``info`` and ``build-ext``, one module each."""
+"""Command line: ``torchsph simulate``, ``bench``, ``generate``, ``train`` / ``rollout``, ``info`` and
+``build-ext``, one module each."""
 
 from __future__ import annotations
 
@@ -7,9 +8,9 @@ import sys
 
 import torch
 
-from . import bench, build_ext, generate, info, simulate
+from . import bench, build_ext, generate, info, simulate, train
 
-COMMANDS = (simulate, bench, generate, info, build_ext)
+COMMANDS = (simulate, bench, generate, train, info, build_ext)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -42,22 +42,56 @@ from ..ops.backends import h5py_available
 from ..state import ParticleType
 from ..version import __version__
 from . import formats
+from .checks import check_outputs, check_trajectory_bounds
 from .families import sample_trajectory
 from .io import sha256_file, write_json_atomic, write_npz
 from .report import Progress, write_tensorboard
 from .simulate import BatchRun, output_bounds, solver_config
 from .spec import DatasetSpec, periodic_axes
-from .stats import RunningStats, frame_differences, merge_all, metadata_stats, trajectory_stats
+from .stats import (
+    RunningStats,
+    displacement_percentile,
+    merge_all,
+    metadata_stats,
+    trajectory_stats,
+)
 
 CRASH_ENV = "TORCHSPH_GENERATE_CRASH"
-#: Tolerance of the post-write check on normalised accelerations.
-NORMALISATION_TOLERANCE = 1e-4
-#: GNS caps its graph at this many neighbours per particle; more is reported as a warning.
-GNS_NEIGHBOR_CAP = 128
+#: Data fit to learn from: GNS-style models assume a particle moves well under one connectivity
+#: radius per frame. The DISPLACEMENT_PERCENTILE-th percentile of the per-frame fluid displacement
+#: of every trajectory must not exceed MAX_DISPLACEMENT_FRACTION * connectivity_radius.
+MAX_DISPLACEMENT_FRACTION = 0.5
+DISPLACEMENT_PERCENTILE = 99.0
 
 
 class InjectedCrash(RuntimeError):
     """Raised at the point named by ``TORCHSPH_GENERATE_CRASH`` (tests only)."""
+
+
+class UnlearnableData(ValueError):
+    """A trajectory moves too far per frame for a graph of the connectivity radius (see
+    :data:`MAX_DISPLACEMENT_FRACTION`); nothing of it is written."""
+
+
+def check_displacement(spec: DatasetSpec, split: str, index: int, positions: np.ndarray, types: np.ndarray) -> float:
+    """The trajectory's displacement percentile over the connectivity radius; raises
+    :class:`UnlearnableData` (naming ``trajectory.write_every`` and ``output.connectivity_radius``)
+    when it exceeds :data:`MAX_DISPLACEMENT_FRACTION`."""
+    radius = spec["output"]["connectivity_radius"]
+    d = displacement_percentile(
+        positions, _fluid_mask(types), DISPLACEMENT_PERCENTILE, spec["box"]["size"], periodic_axes(spec)
+    )
+    ratio = d / radius
+    if ratio > MAX_DISPLACEMENT_FRACTION:
+        frame = spec.write_every * spec["solver"]["dt"]
+        raise UnlearnableData(
+            f"{split}/{index}: the {DISPLACEMENT_PERCENTILE:g}th percentile of the per-frame fluid displacement is "
+            f"{d:.4g} m = {ratio:.2f} x output.connectivity_radius ({radius:g} m), above the "
+            f"{MAX_DISPLACEMENT_FRACTION} a GNS-style model can learn from (a particle must move well under one "
+            f"radius per frame); lower trajectory.write_every (now {spec.write_every}, frame interval {frame:g} s) "
+            f"or raise output.connectivity_radius"
+        )
+    return ratio
 
 
 def _crash_point(name: str) -> None:
@@ -255,7 +289,9 @@ def generate(
                     progress.trajectories_done(len(indices), skipped=True)
                     continue
                 for i, (result, info) in zip(indices, _simulate_group(spec, split, indices, dist.device, progress)):
+                    fit = check_displacement(spec, split, i, result.positions, result.particle_type)
                     info.update(
+                        displacement_p99_over_radius=fit,
                         split=split,
                         index=i,
                         num_particles=int(result.positions.shape[1]),
@@ -358,7 +394,7 @@ def _merge(spec: DatasetSpec, out: Path, store: ShardStore, vel: RunningStats, a
         trajs = []
         for i in range(sizes[split]):
             pos, types, _ = store.load(split, i)
-            _check_trajectory(split, i, pos, bounds)
+            check_trajectory_bounds(split, i, pos, bounds)
             trajs.append((pos, types))
         manifest["trajectories"][split] = [
             {"index": r["index"], "shard": str(store.shard(split, r["index"]).relative_to(out)), "sha256": r["sha256"]}
@@ -439,60 +475,3 @@ def _merge(spec: DatasetSpec, out: Path, store: ShardStore, vel: RunningStats, a
         "files": sorted(manifest["files"]),
         "per_trajectory": per_traj,
     }
-
-
-def _check_trajectory(split: str, index: int, positions: np.ndarray, bounds: np.ndarray) -> None:
-    if not np.isfinite(positions).all():
-        raise RuntimeError(f"{split}/{index}: non-finite positions in a shard; refusing to write them")
-    tol = 1e-6 * float(np.abs(bounds).max())
-    outside = (positions < bounds[:, 0] - tol) | (positions > bounds[:, 1] + tol)
-    if outside.any():
-        raise RuntimeError(f"{split}/{index}: {int(outside.any(-1).sum())} particle positions outside bounds {bounds}")
-
-
-def check_outputs(out: Path, meta: dict, fmts) -> dict:
-    """Re-read the written train file with plain numpy/h5py: normalised fluid accelerations
-    (``(a - acc_mean) / acc_std``) must have per-dimension mean ~0 and std ~1. Returns them."""
-    files = formats.split_files(out, "train")
-    if "gns" in fmts:
-        trajs, fluid = formats.read_gns(files["gns"]), formats.GNS_TYPES[int(ParticleType.FLUID)]
-    else:
-        trajs, fluid = formats.read_lagrangebench(files["lagrangebench"]), 0
-    bounds = np.asarray(meta["bounds"], dtype=np.float64)
-    periodic = meta["periodic_boundary_conditions"]  # minimum-image differences across a periodic box
-    parts = []
-    for pos, types in trajs:
-        x = pos[:, types == fluid].astype(np.float64)
-        _, acc = frame_differences(x, bounds[:, 1] - bounds[:, 0], periodic)  # as the statistics were taken
-        parts.append(acc.reshape(-1, x.shape[-1]))
-    a = np.concatenate(parts)
-    mean_raw, std_raw = a.mean(0), a.std(0)
-    z = (a - np.asarray(meta["acc_mean"])) / np.asarray(meta["acc_std"])
-    mean, std = z.mean(0), z.std(0)
-    varying = std_raw >= 1e-7
-    ok = bool(np.all(np.abs(mean) < NORMALISATION_TOLERANCE)) and bool(
-        np.all(np.abs(std[varying] - 1.0) < NORMALISATION_TOLERANCE)
-    )
-    result = {"normalised_acc_mean": mean.tolist(), "normalised_acc_std": std.tolist(), "ok": ok}
-    if not ok:
-        raise RuntimeError(f"post-write check failed: normalised train accelerations {result} (raw mean {mean_raw})")
-    most = max(_max_neighbors(pos[[0, -1]], meta["default_connectivity_radius"]) for pos, _ in trajs)
-    result["max_neighbors_first_last_frame"] = most
-    result["neighbor_cap_exceeded"] = most > GNS_NEIGHBOR_CAP
-    return result
-
-
-def _max_neighbors(frames: np.ndarray, radius: float) -> int:
-    """Largest neighbour count (self excluded) within ``radius`` over ``frames`` ``(F, N, dim)``."""
-    from ..spatial.search import find_neighbors
-
-    most, capacity = 0, 2 * GNS_NEIGHBOR_CAP
-    for x in frames:
-        t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
-        while True:
-            table = find_neighbors(t, t, radius, capacity, 16 * capacity)
-            if not bool(table.overflow):
-                break
-            capacity *= 2
-        most = max(most, int(table.count.max()) - 1)
-    return most

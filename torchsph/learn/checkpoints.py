@@ -1,0 +1,71 @@
+"""Checkpoints of a training run: model, optimiser, scheduler, step and RNG states in a file
+that loads with ``torch.load(weights_only=True)``; finding a run's newest checkpoint and
+rebuilding its model."""
+
+from __future__ import annotations
+
+import os
+import random
+from pathlib import Path
+
+import torch
+
+from .features import Geometry, Normalization
+from .model import LearnedSimulator, ModelConfig
+
+CHECKPOINT_FORMAT = 1
+
+
+# --------------------------------------------------------------------------- checkpoints
+def _rng_state() -> dict:
+    state = {"torch": torch.get_rng_state(), "python": _py_state_to_list(random.getstate())}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _py_state_to_list(s):
+    return [s[0], list(s[1]), s[2]]
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_checkpoint(path: Path, payload: dict) -> None:
+    """Atomic ``torch.save`` (tmp file then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """``torch.load(path, weights_only=True, map_location="cpu")``."""
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def find_checkpoint(run_or_file: str | os.PathLike) -> Path | None:
+    """The newest ``checkpoints/step_*.pt`` of a run folder, the file itself, or ``None``."""
+    p = Path(run_or_file)
+    if p.is_file():
+        return p
+    files = sorted((p / "checkpoints").glob("step_*.pt"))
+    return files[-1] if files else None
+
+
+def model_from_checkpoint(payload: dict, device="cpu", graph_backend: str | None = None) -> LearnedSimulator:
+    """Rebuild the :class:`LearnedSimulator` stored in a checkpoint payload."""
+    g = payload["geometry"]
+    model = LearnedSimulator(
+        ModelConfig(**payload["model_config"]),
+        Normalization(**payload["normalization"]),
+        Geometry(tuple(map(tuple, g["bounds"])), tuple(g["periodic"]), g["radius"]),
+        graph_backend=graph_backend or payload["config"]["model"]["graph_backend"],
+    )
+    model.load_state_dict(payload["model"])
+    return model.to(device)
