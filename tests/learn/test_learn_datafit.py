@@ -7,6 +7,7 @@ import torch
 
 from torchsph.cli import main
 from torchsph.data import generate as gen
+from torchsph.data.spec import load_spec
 from torchsph.data.stats import displacement_percentile
 from torchsph.learn.data import DatasetFolder
 
@@ -60,7 +61,7 @@ def test_generate_refuses_fast_frames_and_accepts_short_ones(tmp_path):
     assert main(["generate", str(fast), "--out", str(out), "--quiet", "--threads", "1", "--no-tensorboard"]) == 2
     assert not (out / "train.npz").exists() and not (out / "metadata.json").exists()
     with pytest.raises(gen.UnlearnableData, match=r"trajectory\.write_every \(now 10.*output\.connectivity_radius"):
-        gen.generate(gen.load_spec(fast), out, quiet=True, tensorboard=False)
+        gen.generate(load_spec(fast), out, quiet=True, tensorboard=False)
     ok = tmp_path / "ok.toml"
     ok.write_text(SPEC.format(write_every=2))  # 4 ms frames: about 8 mm = 0.16 radius
     out = tmp_path / "ok"

@@ -7,8 +7,9 @@ import torch
 
 from torchsph.learn import features as F
 
-NORM = F.Normalization(vel_mean=[0.001, -0.002], vel_std=[0.01, 0.02], acc_mean=[0.0, -0.0001],
-                       acc_std=[0.0003, 0.0004], noise_std=0.0004)
+NORM = F.Normalization(
+    vel_mean=[0.001, -0.002], vel_std=[0.01, 0.02], acc_mean=[0.0, -0.0001], acc_std=[0.0003, 0.0004], noise_std=0.0004
+)
 GEOM = F.Geometry(bounds=[[0.0, 1.0], [0.0, 2.0]], periodic=[False, False], radius=0.1)
 
 
@@ -56,8 +57,9 @@ def test_periodic_axes_use_minimum_image_and_have_no_wall_features():
     feats = F.node_features(x, NORM, geom)
     assert feats.shape == (1, 10 + 2)
     svx = math.sqrt(0.01**2 + 0.0004**2)
-    torch.testing.assert_close(feats[0, 0:10:2], torch.full((5,), (0.02 - 0.001) / svx, dtype=torch.float64),
-                               rtol=1e-5, atol=1e-9)  # 0.97 etc. are not exact in binary
+    torch.testing.assert_close(
+        feats[0, 0:10:2], torch.full((5,), (0.02 - 0.001) / svx, dtype=torch.float64), rtol=1e-5, atol=1e-9
+    )  # 0.97 etc. are not exact in binary
     torch.testing.assert_close(feats[0, 10:], torch.tensor([1.0, 1.0], dtype=torch.float64))
     # edge across the seam: sender at 0.98, receiver at 0.02 -> displacement -0.04 (not 0.96)
     last = torch.tensor([[0.02, 0.5], [0.98, 0.5]], dtype=torch.float64)
@@ -75,8 +77,9 @@ def test_edge_features_hand_computation():
 def test_acceleration_normalisation_combines_noise():
     acc = torch.tensor([[0.0003, 0.0003]], dtype=torch.float64)
     n = F.normalize_acceleration(acc, NORM)
-    expect = torch.tensor([[0.0003 / math.sqrt(0.0003**2 + 0.0004**2),
-                            0.0004 / math.sqrt(0.0004**2 + 0.0004**2)]], dtype=torch.float64)
+    expect = torch.tensor(
+        [[0.0003 / math.sqrt(0.0003**2 + 0.0004**2), 0.0004 / math.sqrt(0.0004**2 + 0.0004**2)]], dtype=torch.float64
+    )
     torch.testing.assert_close(n, expect)
     torch.testing.assert_close(F.denormalize_acceleration(n, NORM), acc)
 

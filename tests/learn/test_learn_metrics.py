@@ -12,16 +12,6 @@ from torchsph.learn.rollout import baseline_rollout, model_rollout
 GEOM = Geometry([[0.0, 10.0], [0.0, 10.0]], [False, False], 0.5)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny graphs run as fast on one thread, and one thread cannot oversubscribe a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-
 def test_step_errors_and_horizons_by_hand():
     truth = np.zeros((25, 3, 2))
     pred = np.zeros((25, 3, 2))
@@ -84,8 +74,12 @@ def test_model_predicting_the_mean_acceleration_rolls_out_constant_velocity():
     x = x.float()
     kin = torch.tensor([False, False, True, False])
     norm = Normalization([0.0, 0.0], [0.01, 0.01], [0.0, 0.0], [0.001, 0.001], noise_std=0.0)
-    model = LearnedSimulator(ModelConfig(latent_size=8, hidden_size=8, hidden_layers=1, message_passing_steps=1,
-                                         embedding_size=2), norm, GEOM, graph_backend="torch")
+    model = LearnedSimulator(
+        ModelConfig(latent_size=8, hidden_size=8, hidden_layers=1, message_passing_steps=1, embedding_size=2),
+        norm,
+        GEOM,
+        graph_backend="torch",
+    )
     last = model.network.decoder[-1]
     with torch.no_grad():
         last.weight.zero_()

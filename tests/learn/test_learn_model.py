@@ -14,16 +14,6 @@ NORM = Normalization([0.0, 0.0], [0.01, 0.01], [0.0, 0.0], [0.001, 0.001])
 GEOM = Geometry([[0.0, 1.0], [0.0, 1.0]], [False, False], 0.1)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny graphs run as fast on one thread, and one thread cannot oversubscribe a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-
 def test_gns_10_128_structure():
     m = LearnedSimulator(ModelConfig.gns_10_128(), NORM, GEOM)
     net = m.network
@@ -46,8 +36,9 @@ def test_gns_10_128_structure():
 
 
 def test_sizes_are_configurable():
-    c = ModelConfig(latent_size=32, hidden_size=24, hidden_layers=3, message_passing_steps=4, embedding_size=0,
-                    input_length=4)
+    c = ModelConfig(
+        latent_size=32, hidden_size=24, hidden_layers=3, message_passing_steps=4, embedding_size=0, input_length=4
+    )
     m = LearnedSimulator(c, NORM, GEOM)
     assert m.embedding is None and len(m.network.processor) == 4
     assert [x.out_features for x in m.network.node_encoder if isinstance(x, nn.Linear)] == [24, 24, 24, 32]
@@ -60,8 +51,9 @@ def test_sizes_are_configurable():
 
 def test_batched_prediction_equals_separate_predictions():
     torch.manual_seed(0)
-    m = LearnedSimulator(ModelConfig(latent_size=16, hidden_size=16, message_passing_steps=2), NORM, GEOM,
-                         graph_backend="torch")
+    m = LearnedSimulator(
+        ModelConfig(latent_size=16, hidden_size=16, message_passing_steps=2), NORM, GEOM, graph_backend="torch"
+    )
     g = torch.Generator().manual_seed(3)
     a = 0.3 + 0.4 * torch.rand(30, 1, 2, generator=g) + 0.002 * torch.arange(6.0)[None, :, None]
     b = a[:20].clone()  # overlapping in space: must not connect across trajectories
@@ -78,13 +70,15 @@ def test_batched_prediction_equals_separate_predictions():
 def test_gns_10_128_ten_step_smoke(tmp_path):
     data = tmp_path / "data"
     write_synthetic(data, "torchsph", splits={"train": 2, "valid": 1, "test": 1}, frames=12, seed=4)
-    cfg = C.resolve({
-        "data": {"path": str(data)},
-        "model": {"preset": "gns-10-128", "graph_backend": "torch"},
-        "train": {"steps": 10, "batch_size": 2},
-        "eval": {"every": 0, "test_at_end": True, "val_windows": 8},
-        "log": {"out": str(tmp_path / "run"), "checkpoint_every": 5, "tensorboard": False, "progress": False},
-    })
+    cfg = C.resolve(
+        {
+            "data": {"path": str(data)},
+            "model": {"preset": "gns-10-128", "graph_backend": "torch"},
+            "train": {"steps": 10, "batch_size": 2},
+            "eval": {"every": 0, "test_at_end": True, "val_windows": 8},
+            "log": {"out": str(tmp_path / "run"), "checkpoint_every": 5, "tensorboard": False, "progress": False},
+        }
+    )
     trainer = Trainer(cfg)
     assert sum(p.numel() for p in trainer.model.parameters()) > 1_000_000
     summary = trainer.run()

@@ -18,18 +18,7 @@ from torchsph.learn.synthetic import write_synthetic
 from torchsph.learn.train import Trainer, learning_rate, load_checkpoint, pushforward_unrolls, train_from_config
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY_MODEL = {"latent_size": 12, "hidden_size": 12, "hidden_layers": 1, "message_passing_steps": 2,
-              "embedding_size": 3}
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny graphs run as fast on one thread, and one thread cannot oversubscribe a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
+TINY_MODEL = {"latent_size": 12, "hidden_size": 12, "hidden_layers": 1, "message_passing_steps": 2, "embedding_size": 3}
 
 
 @pytest.fixture(scope="module")
@@ -80,9 +69,15 @@ def test_one_step_gradient_matches_finite_differences(data, tmp_path):
     loss().backward()
     named = dict(model.named_parameters())
     checked = 0
-    for name in ("embedding.weight", "network.node_encoder.0.weight", "network.edge_encoder.2.bias",
-                 "network.processor.1.edge_mlp.0.weight", "network.processor.0.node_mlp.3.weight",
-                 "network.decoder.2.weight", "network.decoder.2.bias"):
+    for name in (
+        "embedding.weight",
+        "network.node_encoder.0.weight",
+        "network.edge_encoder.2.bias",
+        "network.processor.1.edge_mlp.0.weight",
+        "network.processor.0.node_mlp.3.weight",
+        "network.decoder.2.weight",
+        "network.decoder.2.bias",
+    ):
         p = named[name]
         flat = p.data.view(-1)
         for idx in torch.linspace(0, flat.numel() - 1, 3).long().tolist():
@@ -128,8 +123,13 @@ def test_learning_rate_schedule_and_pushforward():
 
 
 def test_pushforward_trains(data, tmp_path):
-    cfg = C.resolve(_config(data, tmp_path / "pf", train={"pushforward_steps": [0, 1], "pushforward_unrolls": [0, 2],
-                                                          "pushforward_probs": [1, 3], "steps": 3}))
+    cfg = C.resolve(
+        _config(
+            data,
+            tmp_path / "pf",
+            train={"pushforward_steps": [0, 1], "pushforward_unrolls": [0, 2], "pushforward_probs": [1, 3], "steps": 3},
+        )
+    )
     trainer = Trainer(cfg)
     assert trainer.train_windows[0]["positions"].shape[0] == 8
     trainer.run()
@@ -168,14 +168,29 @@ def test_ddp_two_gloo_ranks_match_one_rank(data, tmp_path):
     cfg_path = _write_config(tmp_path / "ddp.toml", raw)
     summary = tmp_path / "ddp_summary.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
-           "--master_port", str(_free_port()), str(ROOT / "train" / "gns.py"), "train", str(cfg_path),
-           "--summary", str(summary), "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_addr",
+        "127.0.0.1",
+        "--master_port",
+        str(_free_port()),
+        str(ROOT / "train" / "gns.py"),
+        "train",
+        str(cfg_path),
+        "--summary",
+        str(summary),
+        "--quiet",
+    ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     two = [v for _, v in json.loads(summary.read_text())["history"]]
-    one = train_from_config(_write_config(tmp_path / "one.toml", _config(data, tmp_path / "one", train={
-        "steps": 4, "batch_size": 2})))["history"]
+    one = train_from_config(
+        _write_config(tmp_path / "one.toml", _config(data, tmp_path / "one", train={"steps": 4, "batch_size": 2}))
+    )["history"]
     assert len(two) == 4
     np.testing.assert_allclose(two, [v for _, v in one], rtol=1e-5)
     # the two runs end with the same weights
@@ -186,9 +201,13 @@ def test_ddp_two_gloo_ranks_match_one_rank(data, tmp_path):
 
 
 def test_command_line_train_and_rollout(data, tmp_path):
-    raw = _config(data, tmp_path / "run", train={"steps": 2},
-                  eval={"every": 2, "test_at_end": True, "val_rollouts": 1, "rollout_steps": 0},
-                  log={"tensorboard": True, "images": True})
+    raw = _config(
+        data,
+        tmp_path / "run",
+        train={"steps": 2},
+        eval={"every": 2, "test_at_end": True, "val_rollouts": 1, "rollout_steps": 0},
+        log={"tensorboard": True, "images": True},
+    )
     cfg = _write_config(tmp_path / "cli.toml", raw)
     assert main(["train", str(cfg), "--set", "train.steps=3", "--summary", str(tmp_path / "s.json")]) == 0
     summary = json.loads((tmp_path / "s.json").read_text())
@@ -208,8 +227,17 @@ def test_command_line_train_and_rollout(data, tmp_path):
 
     acc = EventAccumulator(str(run / "tensorboard"), size_guidance={"images": 0, "scalars": 0}).Reload()
     tags = acc.Tags()
-    assert {"train/loss", "train/lr", "train/grad_norm", "val/loss", "val/loss_ratio", "val_rollout/mse",
-            "val_rollout/e_kin", "test/gns/mse", "test/constant_velocity/mse"} <= set(tags["scalars"])
+    assert {
+        "train/loss",
+        "train/lr",
+        "train/grad_norm",
+        "val/loss",
+        "val/loss_ratio",
+        "val_rollout/mse",
+        "val_rollout/e_kin",
+        "test/gns/mse",
+        "test/constant_velocity/mse",
+    } <= set(tags["scalars"])
     assert {"rollout/side_by_side_early", "rollout/side_by_side_end", "rollout/animation"} <= set(tags["images"])
     gif = acc.Images("rollout/animation")[0].encoded_image_string
     assert gif[:6] in (b"GIF87a", b"GIF89a")
