@@ -78,7 +78,7 @@ def _extensions():
     def rel(paths):  # setuptools wants source paths relative to setup.py
         return [str(Path(p).relative_to(ROOT)) for p in paths]
 
-    include = [str(build.SOURCE_DIR.relative_to(ROOT))]
+    include = [str(build.SOURCE_DIR)]  # absolute: ninja compiles from the build folder
     exts, modules = [], {}
     for isa in _isas(build):
         kind = build.cpu_kind(isa)
