@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 import math
 
 import torch
@@ -77,7 +76,9 @@ def _grid(lo: torch.Tensor, hi: torch.Tensor, radius: float, periodic_lo, period
     dim = lo.shape[0]
     lengths = periodic_length or [0.0] * dim
     open_axes = [a for a in range(dim) if not lengths[a] > 0]
-    finite = torch.isfinite(lo[open_axes]).all() & torch.isfinite(hi[open_axes]).all()
+    finite = torch.ones((), dtype=torch.bool, device=lo.device)
+    for a in open_axes:  # integer indexing: a list index would be a tensor made from host data
+        finite = finite & torch.isfinite(lo[a]) & torch.isfinite(hi[a])
     lo = torch.where(torch.isfinite(lo), lo, torch.zeros_like(lo)) - radius
     hi = torch.where(torch.isfinite(hi), hi, torch.zeros_like(hi))
     dims = (torch.floor((hi - lo) / radius) + 2).clamp(min=3, max=4.0e18)
@@ -216,8 +217,10 @@ def _run_offsets(dim: int, device: torch.device) -> torch.Tensor:
     """The ``(3^(dim-1), dim-1)`` int64 (y, z) offsets of a stencil's x runs, made once per
     device: building them from a list on every call would be a host-to-device copy, which
     synchronises a CUDA stream and cannot be captured in a CUDA graph."""
-    rows = list(itertools.product((-1, 0, 1), repeat=dim - 1))
-    return torch.tensor(rows, dtype=torch.int64, device=device).reshape(-1, dim - 1)
+    step = torch.arange(-1, 2, dtype=torch.int64, device=device)  # a factory op: no data from the host
+    if dim == 2:
+        return step[:, None]
+    return torch.cartesian_prod(*([step] * (dim - 1)))  # the order of itertools.product
 
 
 def _query_sorted(
@@ -267,7 +270,7 @@ def _query_sorted(
                 if periodic_length[a] > 0:
                     c[:, :, a] = torch.remainder(c[:, :, a], dims[a])
         c0 = c[:, :, 0].clone()
-        c[:, :, 0] = 0
+        c[:, :, 0].zero_()  # in place on the view: assigning a Python 0 would lift a host tensor
         base = _keys(c, strides, n_cells, qb)  # (n, R) key of cell x = 0 of each run
         if x_periodic:  # [max(c0-1, 0), min(c0+1, n0-1)] plus the cell across the seam
             a1, b1 = (c0 - 1).clamp(min=0), torch.minimum(c0 + 1, dims[0] - 1)
