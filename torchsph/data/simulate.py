@@ -34,9 +34,8 @@ from ..spatial.search import NeighborSearch
 from ..sph.boundary import layers_to_fill_support
 from ..sph.forces import Viscosity
 from ..state import BoundaryParticles, ParticleState, ParticleType
-from ..vorticity.config import VorticityConfig
 from .families import TrajectoryInit
-from .spec import DatasetSpec, obstacle_mesh_path, periodic_axes
+from .spec import DatasetSpec, obstacle_mesh_path, periodic_axes, solver_config
 
 #: Sampled obstacles by spec hash (sampling a mesh surface takes a moment; every group reuses it).
 _OBSTACLES: dict[str, BoundaryParticles] = {}
@@ -59,37 +58,6 @@ class MemberViscosity(nn.Module):
     def forward(self, ctx) -> torch.Tensor:
         acc = self.unit(ctx)
         return self.nu.to(acc.dtype)[:, None] * acc
-
-
-def solver_config(spec: DatasetSpec) -> SPHConfig:
-    """The :class:`SPHConfig` of a spec (viscosity 0: members carry their own)."""
-    so = spec["solver"]
-    kwargs = {}
-    if so["support_ratio"] is not None:
-        kwargs["support_radius"] = so["support_ratio"] * so["spacing"]
-    kwargs.update(vorticity_options(spec))
-    if any(periodic_axes(spec)):
-        kwargs.update(
-            periodic=tuple(periodic_axes(spec)),
-            density_reference="mean",
-            particle_shifting=so["particle_shifting"],
-            gravity=(0.0,) * spec.dim,
-        )
-    return SPHConfig(
-        dim=spec.dim,
-        spacing=so["spacing"],
-        dt=so["dt"],
-        viscosity=0.0,
-        pressure_iterations=so["pressure_iterations"],
-        **kwargs,
-    )
-
-
-def vorticity_options(spec: DatasetSpec) -> dict:
-    """``{"vorticity": VorticityConfig(...)}`` for ``solver.vorticity = "multilevel"``, else ``{}``."""
-    if spec["solver"]["vorticity"] == "none":
-        return {}
-    return {"vorticity": VorticityConfig.from_table(spec["vorticity"] or {})}
 
 
 def obstacle_particles(spec: DatasetSpec, config: SPHConfig) -> BoundaryParticles | None:

@@ -18,9 +18,12 @@ single number)::
     [trajectory]  frames = 1000, write_every = 5, batch_size = 8, max_retries = 3
     [box]         size = [1.0, 1.0], walls_in_output = false,
                   periodic = [true, true] (taylor_green only, which implies it)
-    [solver]      spacing, dt, viscosity (range), pressure_iterations, support_ratio,
-                  vorticity = "none" | "multilevel", dtype = "float32" | "float64",
-                  particle_shifting (taylor_green only, default 1.0; see SPHConfig)
+    [solver]      the solver settings: any SPHConfig field, as in a scene file's [solver] and
+                  [material] tables (one schema, see torchsph.scene.spec.scene_config), except
+                  dim, vorticity and periodic, which have their own keys; and the dataset's own:
+                  viscosity = a range (drawn per trajectory), support_ratio (support radius /
+                  spacing), vorticity = "none" | "multilevel", dtype = "float32" | "float64",
+                  particle_shifting (taylor_green only, default 1.0). Required: spacing, dt.
     [vorticity]   keyword arguments of torchsph.vorticity.VorticityConfig (multilevel only)
     [fluid]       count (range of ints), shapes = ["block", "ball"], size = [range per axis],
                   velocity = [range per axis], region = [range per axis] (where blocks may lie);
@@ -43,7 +46,9 @@ import math
 import os
 from pathlib import Path
 
-from ..simulator.config import MAX_PARTICLE_SHIFTING
+from ..scene.spec import MATERIAL_KEYS, SOLVER_KEYS, scene_config
+from ..simulator.config import MAX_PARTICLE_SHIFTING, SPHConfig
+from ..vorticity.config import VorticityConfig
 
 try:
     import tomllib
@@ -83,6 +88,13 @@ SCHEMA = {
     "output": {"formats": list(FORMATS), "connectivity_radius": None},
     "obstacle": {"mesh": "default", "size": REQUIRED, "centre": REQUIRED},  # optional table (3D only)
 }
+#: :class:`SPHConfig` fields ``[solver]`` also takes. Unlike the keys above they have no default
+#: in the resolved values: a spec that leaves them out keeps the hash it had before they were
+#: accepted, and one that gives them gets a new hash (and new trajectories).
+SOLVER_CONFIG_KEYS = tuple(k for k in (*SOLVER_KEYS, *MATERIAL_KEYS) if k not in SCHEMA["solver"] and k != "periodic")
+#: ``[solver]`` keys a periodic family sets itself (the closed box has no gravity and measures
+#: density against the mean).
+PERIODIC_FAMILY_KEYS = ("gravity", "density_reference")
 #: Tables that may be left out entirely.
 OPTIONAL_SECTIONS = ("obstacle",)
 #: Top-level keys that do not change what a trajectory is (see ``DatasetSpec.trajectory_hash``).
@@ -133,6 +145,31 @@ class DatasetSpec:
 
     def split_sizes(self) -> dict[str, int]:
         return {k: self.values["splits"][k] for k in ("train", "valid", "test")}
+
+
+def solver_config(spec: DatasetSpec) -> SPHConfig:
+    """The :class:`SPHConfig` every trajectory of ``spec`` runs with.
+
+    Its viscosity is 0: each trajectory draws its own from ``solver.viscosity`` (see
+    :mod:`torchsph.data.families`) and carries it per particle. Periodic families add the
+    closed periodic box: ``periodic`` on every axis, no gravity, ``density_reference="mean"``
+    and ``solver.particle_shifting``.
+    """
+    return _solver_config(spec.values)
+
+
+def _solver_config(v: dict) -> SPHConfig:
+    so, dim = v["solver"], v["dim"]
+    solver = {k: so[k] for k in SOLVER_CONFIG_KEYS if k in so and k not in MATERIAL_KEYS}
+    material = {k: so[k] for k in SOLVER_CONFIG_KEYS if k in so and k in MATERIAL_KEYS}
+    solver.update(spacing=so["spacing"], dt=so["dt"], pressure_iterations=so["pressure_iterations"])
+    if so["support_ratio"] is not None:
+        solver["support_radius"] = so["support_ratio"] * so["spacing"]
+    if v["family"] in PERIODIC_FAMILIES:
+        solver.update(periodic=[True] * dim, density_reference="mean", particle_shifting=so["particle_shifting"],
+                      gravity=[0.0] * dim)  # fmt: skip
+    vorticity = VorticityConfig.from_table(v["vorticity"] or {}) if so["vorticity"] == "multilevel" else None
+    return scene_config(dim, solver, {**material, "viscosity": 0.0}, vorticity, material_section="solver")
 
 
 def periodic_axes(spec: DatasetSpec) -> list[bool]:
@@ -214,9 +251,10 @@ def _check_keys(raw: dict, prefix: str = "") -> None:
                 raise ValueError(f"{prefix}{key} must be a table")
             if SCHEMA[key] is None:
                 continue
+            known = (*SCHEMA[key], *SOLVER_CONFIG_KEYS) if key == "solver" else tuple(SCHEMA[key])
             for sub in value:
-                if sub not in SCHEMA[key]:
-                    raise ValueError(f"unknown key {prefix}{key}.{sub} (known: {', '.join(SCHEMA[key])})")
+                if sub not in known:
+                    raise ValueError(f"unknown key {prefix}{key}.{sub} (known: {', '.join(known)})")
         elif key not in SCHEMA[""]:
             known = sorted(set(SCHEMA[""]) | {k for k in SCHEMA if k} | {"small"})
             raise ValueError(f"unknown key {prefix}{key} (known: {', '.join(known)})")
@@ -242,6 +280,8 @@ def _resolve(raw: dict) -> dict:
                 raise ValueError(f"missing required key {_name(section, key)}")
             else:
                 target[key] = copy.deepcopy(default)
+        if section == "solver":
+            target.update({k: copy.deepcopy(table[k]) for k in SOLVER_CONFIG_KEYS if k in table})
     _validate(values)
     return values
 
@@ -336,6 +376,14 @@ def _validate(v: dict) -> None:
             f"solver.particle_shifting needs a fully periodic box (family 'taylor_green'), got {shift!r} "
             f"for family {v['family']!r}"
         )
+
+    if periodic:
+        for key in PERIODIC_FAMILY_KEYS:
+            if key in so:
+                raise ValueError(f"solver.{key} is set by family {v['family']!r} (a closed periodic box); remove it")
+    if "support_radius" in so and so["support_ratio"] is not None:
+        raise ValueError("solver.support_radius and solver.support_ratio both given: keep one")
+    _solver_config(v)  # every SPHConfig value checked now, by SPHConfig itself
 
     box = v["box"]
     if not isinstance(box["size"], list) or len(box["size"]) != dim:

@@ -128,18 +128,21 @@ def _config_section(data, where: str, allowed: tuple[str, ...]) -> dict:
     return {k: tuple(v) if k in _VECTOR_KEYS and isinstance(v, list) else v for k, v in data.items()}
 
 
-def scene_config(dim: int, solver: dict, material: dict, vorticity=None) -> SPHConfig:
+def scene_config(
+    dim: int, solver: dict, material: dict, vorticity=None, material_section: str = "material"
+) -> SPHConfig:
     """The :class:`SPHConfig` of a scene's ``[solver]`` and ``[material]`` tables (and its
     ``[vorticity]``); an invalid value raises ``ValueError`` naming ``solver.key`` or
-    ``material.key``."""
+    ``material.key`` (``material_section.key``: dataset specs keep the material keys in
+    ``[solver]``)."""
     kwargs = dict(SCENE_DEFAULTS) | _config_section(solver, "solver", SOLVER_KEYS)
-    kwargs |= _config_section(material, "material", MATERIAL_KEYS)
+    kwargs |= _config_section(material, material_section, MATERIAL_KEYS)
     try:
         return SPHConfig(dim=dim, vorticity=vorticity, **kwargs)
     except ValueError as exc:
         message = str(exc)
         key = next((k for k in sorted(kwargs, key=len, reverse=True) if message.startswith(k)), None)
-        section = "material" if key in MATERIAL_KEYS else "solver"
+        section = material_section if key in MATERIAL_KEYS else "solver"
         raise ValueError(f"{section}.{message}" if key else f"solver: {message}") from None
 
 
