@@ -23,6 +23,13 @@ def _restore_thread_count():
         torch.set_num_threads(threads)
 
 
+@pytest.fixture
+def one_thread():
+    """Run a test on one torch thread (small states run as fast on one, and one thread cannot
+    oversubscribe a shared machine); ``_restore_thread_count`` restores the count after."""
+    torch.set_num_threads(1)
+
+
 def pytest_terminal_summary(terminalreporter):
     """Say how many CUDA tests this run skipped (they run only on a GPU: benchmarks/gpu.sh)."""
     skipped = terminalreporter.stats.get("skipped", [])

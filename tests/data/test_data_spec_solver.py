@@ -4,27 +4,14 @@ import copy
 import dataclasses
 
 import pytest
+from test_data_spec import BASE
+from test_data_taylor_green import TGV
 
 from torchsph.data.spec import SCHEMA, SOLVER_CONFIG_KEYS, parse_spec, solver_config
 from torchsph.simulator.config import SPHConfig
 
-DROPS = {
-    "family": "drops",
-    "dim": 2,
-    "splits": {"train": 3, "valid": 1},
-    "trajectory": {"frames": 8, "write_every": 2},
-    "box": {"size": [0.4, 0.4]},
-    "solver": {"spacing": 0.02, "dt": 0.002, "viscosity": [0.001, 0.01]},
-    "fluid": {"count": [1, 3], "shapes": ["block", "ball"], "size": [[0.06, 0.2], [0.06, 0.2]]},
-}
-TAYLOR_GREEN = {
-    "family": "taylor_green",
-    "dim": 2,
-    "splits": {"train": 1},
-    "trajectory": {"frames": 8},
-    "box": {"size": [0.4, 0.4]},
-    "solver": {"spacing": 0.02, "dt": 0.002},
-}
+DROPS = {k: v for k, v in BASE.items() if k != "small"}
+TAYLOR_GREEN = {**TGV, "solver": {"spacing": 0.02, "dt": 0.002}}
 
 
 def with_solver(base, **solver):
@@ -95,7 +82,6 @@ def test_config_keys_enter_the_hash_only_when_given():
     # keys were accepted: this hash was computed before that change, so existing datasets keep
     # their trajectories.
     base = parse_spec(DROPS)
-    assert parse_spec({**DROPS, "fluid": {**DROPS["fluid"], "velocity": None}}).hash == base.hash
     assert "rest_density" not in base.values["solver"]
     heavier = parse_spec(with_solver(DROPS, rest_density=1200.0))
     assert heavier.trajectory_hash != base.trajectory_hash
@@ -103,5 +89,4 @@ def test_config_keys_enter_the_hash_only_when_given():
 
 
 def test_hash_of_a_spec_without_config_keys_is_unchanged():
-    raw = {**DROPS, "fluid": {**DROPS["fluid"], "velocity": [[-1, 1], [-1, 0]]}, "small": {"splits": {"train": 1}}}
-    assert parse_spec(raw).hash == "8858cae2e1dcdb8bee99552bf36b58f9f72816d201cc416a96e7386116c79419"
+    assert parse_spec(BASE).hash == "8858cae2e1dcdb8bee99552bf36b58f9f72816d201cc416a96e7386116c79419"

@@ -9,7 +9,6 @@ import h5py
 import numpy as np
 import pytest
 import test_data_spec
-import torch
 
 from torchsph.cli import main
 from torchsph.data.families import sample_trajectory
@@ -31,13 +30,7 @@ TGV = {
 }
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small states: one thread is faster than two (and the CLI run below sets one anyway)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # small states (and the CLI run below sets one anyway)
 
 
 def spec_with(path, value, base=TGV):

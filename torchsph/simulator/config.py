@@ -20,7 +20,7 @@ DENSITY_REFERENCES = ("rest", "mean")
 MIN_LATTICE_NEIGHBORS = 10
 
 #: Upper bound of :attr:`SPHConfig.particle_shifting` (a shift coefficient far above the
-#: measured useful range, ~1-10, is a typo rather than a choice).
+#: useful range of order 1-10 is a typo rather than a choice).
 MAX_PARTICLE_SHIFTING = 100.0
 
 
@@ -52,7 +52,7 @@ class SPHConfig:
         neighbor_backend: ``"auto"`` (compiled kernel where it builds, else pure torch),
             ``"torch"`` or ``"compiled"``; see :mod:`torchsph.ops`.
         density_kernel: ``"spiky"`` (default) or ``"poly6"`` (the paper's literal choice);
-            see :data:`torchsph.sph.kernels.DENSITY_KERNELS` for the measured reason.
+            see :data:`torchsph.sph.kernels.DENSITY_KERNELS` and docs/method_choices.md.
         pressure_gradient_correction: scale the pressure acceleration by the inverse of
             the prototype lattice's gradient moment (:mod:`torchsph.sph.pcisph`), so that
             pressures come out physical; ``False`` gives the uncorrected SPH gradient.
@@ -62,11 +62,9 @@ class SPHConfig:
             scene, pressures signed with zero mean; for closed, fully periodic boxes, where
             the fluid's volume is fixed and only density *fluctuations* can be corrected.
             There the SPH density sum of a particle arrangement that a divergence-free
-            flow has strained rises above ``rho0`` without any compression (a lattice
-            strained to ``0.8 dx x 1.25 dx``: +1.5 %), and the ``"rest"`` mode turns that
-            into a uniform pressure (17 kPa after 0.1 s in the 40 x 40 Taylor–Green vortex)
-            whose discrete gradient brakes the flow; see
-            :func:`torchsph.scene.builtin.taylor_green`. Not for free-surface or gravity scenes.
+            flow has strained rises above ``rho0`` without any compression, and the
+            ``"rest"`` mode turns that into a uniform pressure whose discrete gradient
+            brakes the flow (docs/method_choices.md). Not for free-surface or gravity scenes.
         vorticity: a :class:`torchsph.vorticity.VorticityConfig` to add the multi-level
             vorticity confinement, or ``None`` (plain PCISPH).
         periodic: ``None`` (no periodic axis) or ``dim`` booleans: the axes on which the

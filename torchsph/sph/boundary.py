@@ -14,7 +14,7 @@ Two ways to get the volumes ``V_b``:
   ``V_b`` is the fluid's own lattice volume and a fluid particle at rest next to a flat
   wall has exactly the rest density. The own-sum formula would overestimate these
   volumes (each layer only sees part of its lattice) and over-compress the fluid at walls
-  by 10-30 % (measured on the hydrostatic column); torchsph's box walls use this mode.
+  (docs/method_choices.md); torchsph's box walls use this mode.
 """
 
 from __future__ import annotations

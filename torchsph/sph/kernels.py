@@ -141,9 +141,8 @@ def spiky_from_squared(r2: torch.Tensor, h: float, dim: int) -> torch.Tensor:
 #: density is summed with the same kernel, the correction moves particles along the
 #: gradient of the constraint it enforces and the solve is energy-stable; with poly6
 #: densities (the paper's literal choice, Müller et al. 2003) the hydrostatic column
-#: gains energy as the solve gets stiffer (more iterations or smaller dt): measured with
-#: 10 iterations at dt = 1 ms, kinetic energy 36 J/m with poly6 vs 0.11 J/m with spiky
-#: after 0.4 s (``tests/test_physics.py::test_density_kernel_energy_stability``).
+#: gains energy as the solve gets stiffer (more iterations or smaller dt); the figures are
+#: in docs/method_choices.md.
 DENSITY_KERNELS = {"spiky": spiky_from_squared, "poly6": poly6}
 
 

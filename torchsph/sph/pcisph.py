@@ -17,7 +17,7 @@ step start clamped below at ``rho0`` (Akinci et al. 2012 boundary term with ``p_
 first moment ``sum_j V_j (x_j - x_i) (x) gradW_ij`` is ``c I`` with ``c`` about 0.81 (2D,
 h = 2.5 dx) or 0.77 (3D, h = 2 dx) instead of ``I``, so an uncorrected SPH pressure
 gradient is that much too weak and the solver settles at pressures ``1/c`` too high
-(a hydrostatic column showed 1.3-1.4 rho g depth). Scaling the pressure acceleration by
+(docs/method_choices.md). Scaling the pressure acceleration by
 ``alpha = 1/c`` (and ``delta`` by ``1/alpha``, so the correction per iteration is the
 same) makes pressures physical; ``pressure_gradient_correction=False`` in
 :class:`~torchsph.simulator.config.SPHConfig` turns it off.
@@ -29,7 +29,7 @@ fully periodic box the volume is fixed and a divergence-free flow can only *stra
 particle arrangement, which raises the SPH density sum above ``rho0`` without any
 compression; measured against ``rho0`` that offset becomes a uniform pressure whose
 discrete gradient (``sum_j gradW_ij != 0`` on a strained arrangement) brakes the flow
-(the Taylor–Green vortex lost 87 % of its energy in 0.1 s instead of 15 %).
+(docs/method_choices.md).
 
 The density error reported is the compression ``max(rho* - ref, 0) / rho0`` of the last
 prediction (``ref`` = ``rho0``, or the scene mean in the ``"mean"`` mode), as mean and

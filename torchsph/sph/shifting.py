@@ -21,8 +21,8 @@ Skillen et al. (2013)::
   shift per step is a fixed fraction of how far the fastest particle is advected and it
   vanishes with the flow. Skillen et al. quote ``A`` of order 1-6 with *their* smoothing
   length (half the support); here ``h`` is the support radius (``2.5 dx`` in 2D).
-* Each shift is limited to ``max_shift * dx`` (default 0.2 dx), a safeguard that is not
-  reached in the measured Taylor–Green runs.
+* Each shift is limited to ``max_shift * dx`` (default 0.2 dx), a safeguard (see
+  docs/method_choices.md).
 
 References: S. J. Lind, R. Xu, P. K. Stansby, B. D. Rogers, "Incompressible smoothed
 particle hydrodynamics for free-surface flows: a generalised diffusion-based algorithm for
@@ -35,9 +35,8 @@ Mech. Engrg. 265 (2013) 163-173.
 Not for free surfaces: there the concentration gradient points out of the fluid and the
 shift must be restricted to the surface tangent (Lind et al.), which this module does not
 do; :class:`torchsph.simulator.config.SPHConfig` keeps it off by default. Velocities are not
-re-interpolated to the shifted positions (the first-order Taylor correction of Lind et al.);
-with shifts of a few thousandths of a spacing per step that error is below the measured
-energy error of the Taylor–Green runs.
+re-interpolated to the shifted positions (the first-order Taylor correction of Lind et al.):
+the shifts are a few thousandths of a spacing per step (docs/method_choices.md).
 
 Everything is plain, differentiable torch code without host synchronisation. The shift uses
 the step's fluid neighbour table (built at the step start) with distances recomputed at

@@ -48,10 +48,9 @@ class VorticityConfig:
             a cell's particles that cross its faces per interval is level-independent, and
             one number marks comparable shares of cells on every level and at any
             resolution; ``D`` itself grows roughly like ``cell^(dim+1)``, so one absolute
-            threshold marks nearly every coarse cell or no fine one (measured on the dam
-            break: median ``D`` 0.2-0.5, 4-5 and about 29 m^2/s on the three levels). With
-            ``"absolute"`` (the paper's literal reading) ``k_deform`` is in m^2/s, the same
-            on every level. The default 0.15 was chosen on the reference dam break
+            threshold marks nearly every coarse cell or no fine one (docs/method_choices.md).
+            With ``"absolute"`` (the paper's literal reading) ``k_deform`` is in m^2/s, the
+            same on every level. The default 0.15 was chosen on the reference dam break
             (README, "Multi-level vorticity").
         k_deform_scale: ``"relative"`` or ``"absolute"`` (see ``k_deform``).
         k_cfl: the per-level CFL bound ``max|v| dt_l / cell_l <= k_cfl``; a violation is

@@ -34,11 +34,8 @@ def sph_velocity_gradient(ctx: StepContext, corrected: bool = False) -> torch.Te
 
     Why the plain estimate is the default: in a splashing flow most particles have
     truncated neighbourhoods (free surfaces, and walls, whose particles ``M`` does not
-    count), where ``M^{-1}`` amplifies the velocity noise. Measured on the last frame
-    (t = 1 s) of the README's dam-break experiment: median ``det(M)`` 0.067 against 0.46 in
-    the bulk, and the corrected enstrophy 18.4 against 3.79 plain (5x; 3.93 when only
-    particles with ``det(M) > 0.3`` are corrected). Use the correction for smooth flows
-    that fill their box (a periodic box, say), where it is exact.
+    count), where ``M^{-1}`` amplifies the velocity noise (docs/method_choices.md). Use the
+    correction for smooth flows that fill their box (a periodic box, say), where it is exact.
     """
     st, pairs = ctx.state, ctx.fluid_pairs
     v = st.velocities
