@@ -42,13 +42,13 @@ import copy
 import dataclasses
 import hashlib
 import json
-import math
 import os
 from pathlib import Path
 
 from ..scene.spec import MATERIAL_KEYS, SOLVER_KEYS, scene_config
 from ..simulator.config import MAX_PARTICLE_SHIFTING, SPHConfig
 from ..vorticity.config import VorticityConfig
+from .values import check_float, check_int, check_range, check_ranges
 
 try:
     import tomllib
@@ -290,75 +290,35 @@ def _name(section: str, key: str) -> str:
     return key if section == "" else f"{section}.{key}"
 
 
-def _int(value, name: str, lo: int | None = None, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    if lo is not None and value < lo:
-        raise ValueError(f"{name} must be >= {lo}, got {value}")
-    if hi is not None and value > hi:
-        raise ValueError(f"{name} must be <= {hi}, got {value}")
-    return value
-
-
-def _float(value, name: str, positive: bool = False, nonnegative: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-    if nonnegative and value < 0:
-        raise ValueError(f"{name} must be >= 0, got {value}")
-    return float(value)
-
-
-def _range(value, name: str, nonnegative: bool = False) -> list[float]:
-    """A number or ``[lo, hi]`` with ``lo <= hi`` -> ``[lo, hi]`` floats."""
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        v = _float(value, name, nonnegative=nonnegative)
-        return [v, v]
-    if not isinstance(value, list) or len(value) != 2:
-        raise ValueError(f"{name} must be a number or a [lo, hi] pair, got {value!r}")
-    lo = _float(value[0], f"{name}[0]", nonnegative=nonnegative)
-    hi = _float(value[1], f"{name}[1]", nonnegative=nonnegative)
-    if lo > hi:
-        raise ValueError(f"{name} is an impossible range: lo={lo} > hi={hi}")
-    return [lo, hi]
-
-
-def _ranges(value, name: str, dim: int, nonnegative: bool = False) -> list[list[float]]:
-    if not isinstance(value, list) or len(value) != dim:
-        raise ValueError(f"{name} must be a list of {dim} ranges (one per axis), got {value!r}")
-    return [_range(v, f"{name}[{a}]", nonnegative) for a, v in enumerate(value)]
-
-
 def _validate(v: dict) -> None:
     if not isinstance(v["name"], str) or not v["name"]:
         raise ValueError(f"name must be a non-empty string, got {v['name']!r}")
     if v["family"] not in FAMILIES:
         raise ValueError(f"family must be one of {FAMILIES}, got {v['family']!r}")
-    dim = _int(v["dim"], "dim")
+    dim = check_int(v["dim"], "dim")
     if dim not in (2, 3):
         raise ValueError(f"dim must be 2 or 3, got {dim}")
     periodic = v["family"] in PERIODIC_FAMILIES
     if v["family"] == "taylor_green" and dim != 2:
         raise ValueError(f"dim must be 2 for family 'taylor_green', got {dim}")
-    _int(v["seed"], "seed", 0)
+    check_int(v["seed"], "seed", 0)
     sp = v["splits"]
-    _int(sp["train"], "splits.train", 1)
-    _int(sp["valid"], "splits.valid", 0)
-    _int(sp["test"], "splits.test", 0)
+    check_int(sp["train"], "splits.train", 1)
+    check_int(sp["valid"], "splits.valid", 0)
+    check_int(sp["test"], "splits.test", 0)
     tr = v["trajectory"]
-    _int(tr["frames"], "trajectory.frames", MIN_FRAMES)
-    _int(tr["write_every"], "trajectory.write_every", 1)
-    _int(tr["batch_size"], "trajectory.batch_size", 1)
-    _int(tr["max_retries"], "trajectory.max_retries", 0)
+    check_int(tr["frames"], "trajectory.frames", MIN_FRAMES)
+    check_int(tr["write_every"], "trajectory.write_every", 1)
+    check_int(tr["batch_size"], "trajectory.batch_size", 1)
+    check_int(tr["max_retries"], "trajectory.max_retries", 0)
 
     so = v["solver"]
-    dx = _float(so["spacing"], "solver.spacing", positive=True)
-    _float(so["dt"], "solver.dt", positive=True)
-    so["viscosity"] = _range(so["viscosity"], "solver.viscosity", nonnegative=True)
-    _int(so["pressure_iterations"], "solver.pressure_iterations", 1)
+    dx = check_float(so["spacing"], "solver.spacing", positive=True)
+    check_float(so["dt"], "solver.dt", positive=True)
+    so["viscosity"] = check_range(so["viscosity"], "solver.viscosity", nonnegative=True)
+    check_int(so["pressure_iterations"], "solver.pressure_iterations", 1)
     if so["support_ratio"] is not None:
-        _float(so["support_ratio"], "solver.support_ratio", positive=True)
+        check_float(so["support_ratio"], "solver.support_ratio", positive=True)
     if so["vorticity"] not in VORTICITY:
         raise ValueError(f"solver.vorticity must be one of {VORTICITY}, got {so['vorticity']!r}")
     if so["vorticity"] == "none" and v["vorticity"]:
@@ -367,7 +327,7 @@ def _validate(v: dict) -> None:
         raise ValueError(f"solver.dtype must be one of {DTYPES}, got {so['dtype']!r}")
     shift = so.pop("particle_shifting")
     if periodic:
-        shift = 1.0 if shift is None else _float(shift, "solver.particle_shifting", nonnegative=True)
+        shift = 1.0 if shift is None else check_float(shift, "solver.particle_shifting", nonnegative=True)
         if shift > MAX_PARTICLE_SHIFTING:
             raise ValueError(f"solver.particle_shifting must be <= {MAX_PARTICLE_SHIFTING:g}, got {shift}")
         so["particle_shifting"] = shift
@@ -388,7 +348,7 @@ def _validate(v: dict) -> None:
     box = v["box"]
     if not isinstance(box["size"], list) or len(box["size"]) != dim:
         raise ValueError(f"box.size must be a list of {dim} lengths, got {box['size']!r}")
-    box["size"] = [_float(s, f"box.size[{a}]", positive=True) for a, s in enumerate(box["size"])]
+    box["size"] = [check_float(s, f"box.size[{a}]", positive=True) for a, s in enumerate(box["size"])]
     for a, s in enumerate(box["size"]):
         n = round(s / dx)
         if n < 1 or abs(n * dx - s) > 1e-6 * s:
@@ -429,7 +389,7 @@ def _validate(v: dict) -> None:
         raise ValueError(f"output.formats lists a format twice: {out['formats']}")
     if out["connectivity_radius"] is None:
         out["connectivity_radius"] = 1.45 * dx  # LagrangeBench's choice
-    _float(out["connectivity_radius"], "output.connectivity_radius", positive=True)
+    check_float(out["connectivity_radius"], "output.connectivity_radius", positive=True)
 
 
 def _validate_periodic_fluid(fl: dict) -> None:
@@ -442,14 +402,14 @@ def _validate_periodic_fluid(fl: dict) -> None:
     velocity = 1.0 if fl["velocity"] is None else fl["velocity"]
     if isinstance(velocity, list) and len(velocity) == 1:  # [[lo, hi]]: one range, as per-axis ranges are written
         velocity = velocity[0]
-    fl["velocity"] = _range(velocity, "fluid.velocity", nonnegative=True)
+    fl["velocity"] = check_range(velocity, "fluid.velocity", nonnegative=True)
 
 
 def _validate_fluid(v: dict, fl: dict, dim: int, dx: float) -> None:
     box = v["box"]
     if fl["size"] is None:
         raise ValueError("missing required key fluid.size")
-    count = _range(fl["count"], "fluid.count")
+    count = check_range(fl["count"], "fluid.count")
     if count[0] < 1 or any(c != int(c) for c in count):
         raise ValueError(f"fluid.count must be whole numbers >= 1, got {fl['count']!r}")
     fl["count"] = [int(count[0]), int(count[1])]
@@ -459,9 +419,9 @@ def _validate_fluid(v: dict, fl: dict, dim: int, dx: float) -> None:
         raise ValueError(f"fluid.shapes must be a non-empty list of {SHAPES}, got {fl['shapes']!r}")
     if v["family"] == "dam_break" and fl["shapes"] != ["block"]:
         raise ValueError(f"fluid.shapes must be ['block'] for family 'dam_break', got {fl['shapes']}")
-    fl["size"] = _ranges(fl["size"], "fluid.size", dim, nonnegative=True)
-    fl["velocity"] = _ranges(fl["velocity"] or [0.0] * dim, "fluid.velocity", dim)
-    fl["region"] = _ranges(fl["region"] or [[0.0, s] for s in box["size"]], "fluid.region", dim)
+    fl["size"] = check_ranges(fl["size"], "fluid.size", dim, nonnegative=True)
+    fl["velocity"] = check_ranges(fl["velocity"] or [0.0] * dim, "fluid.velocity", dim)
+    fl["region"] = check_ranges(fl["region"] or [[0.0, s] for s in box["size"]], "fluid.region", dim)
     for a in range(dim):
         lo, hi = fl["region"][a]
         if lo < 0 or hi > box["size"][a] or hi <= lo:
@@ -487,10 +447,10 @@ def _validate_obstacle(v: dict, dim: int, dx: float) -> None:
         raise ValueError(f"obstacle needs dim = 3 (a triangle mesh), got dim = {dim}")
     if not isinstance(ob["mesh"], str) or not ob["mesh"]:
         raise ValueError(f"obstacle.mesh must be \"default\" or a mesh file path, got {ob['mesh']!r}")
-    size = _float(ob["size"], "obstacle.size", positive=True)
+    size = check_float(ob["size"], "obstacle.size", positive=True)
     if not isinstance(ob["centre"], list) or len(ob["centre"]) != dim:
         raise ValueError(f"obstacle.centre must be {dim} numbers, got {ob['centre']!r}")
-    centre = [_float(c, f"obstacle.centre[{a}]") for a, c in enumerate(ob["centre"])]
+    centre = [check_float(c, f"obstacle.centre[{a}]") for a, c in enumerate(ob["centre"])]
     ob["centre"] = centre
     box, region = v["box"]["size"], v["fluid"]["region"]
     for a in range(dim):
