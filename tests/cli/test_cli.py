@@ -16,7 +16,10 @@ def test_simulate_writes_frames_and_summary(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["particles"] == 48 and len(summary["history"]) == 2
     frames = sorted((tmp_path / "frames").glob("*.npz"))
-    assert [f.name for f in frames] == ["frame_000010.npz", "frame_000020.npz"]
+    assert [f.name for f in frames] == ["frame_000000.npz", "frame_000010.npz", "frame_000020.npz"]
+    initial = __import__("numpy").load(frames[0])
+    scene = __import__("torchsph").dam_break(dim=2, particles=(6, 8))
+    assert (initial["positions"] == scene.state.positions.numpy()).all()  # frame 0 is the initial state
 
 
 def test_bench_json_has_the_promised_fields(capsys):

@@ -142,16 +142,18 @@ def test_simulate_writes_tensorboard_events_ply_renders_and_animation(tmp_path, 
     ):  # fmt: skip
         assert tag in tags["scalars"], tag
     assert [e.step for e in acc.Scalars("diag/cfl")] == [10, 20, 30]
-    assert [e.value for e in acc.Scalars("run/active_particles")] == [48, 48, 48]
-    assert "render" in tags["images"] and len(acc.Images("render")) == 3
+    assert [e.step for e in acc.Scalars("run/active_particles")] == [0, 10, 20, 30]  # frame 0: the initial state
+    assert [e.value for e in acc.Scalars("run/active_particles")] == [48, 48, 48, 48]
+    assert "render" in tags["images"] and len(acc.Images("render")) == 4
     assert {"particles_VERTEX", "particles_COLOR", "scene/settings/text_summary"} <= set(tags["tensors"])
-    assert [e.step for e in acc.Tensors("particles_VERTEX")] == [10, 30]  # every 2nd frame
+    assert [e.step for e in acc.Tensors("particles_VERTEX")] == [0, 20]  # every 2nd frame
     assert {"_hparams_/experiment", "_hparams_/session_start_info"} <= set(acc.PluginTagToContent("hparams"))
-    assert sorted(p.name for p in (tmp_path / "frames").glob("*.ply")) == [f"frame_0000{s}.ply" for s in (10, 20, 30)]
+    plys = sorted(p.name for p in (tmp_path / "frames").glob("*.ply"))
+    assert plys == [f"frame_{s:06d}.ply" for s in (0, 10, 20, 30)]
     pngs = sorted((tmp_path / "renders").glob("frame_*.png"))
-    assert len(pngs) == 3 and Image.open(pngs[0]).size[0] == 640
+    assert len(pngs) == 4 and Image.open(pngs[0]).size[0] == 640
     with Image.open(tmp_path / "renders" / "animation.gif") as gif:
-        assert gif.n_frames == 3
+        assert gif.n_frames == 4
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["outputs"]["animation"].endswith("animation.gif")
 
@@ -272,7 +274,7 @@ def test_a_diverging_run_writes_only_finite_frames_and_reports(tmp_path, capsys)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["status"] == "diverged"
     plys = sorted((tmp_path / "frames").glob("*.ply"))
-    assert plys and len(plys) == len(summary["history"])
+    assert plys and len(plys) == len(summary["history"]) + 1  # frame 0 and every good frame
     for path in plys:
         data = parse_ply(path)
         assert all(np.isfinite(data[name]).all() for name in data.dtype.names), path.name

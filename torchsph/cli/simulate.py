@@ -105,6 +105,8 @@ def cmd_simulate(args) -> int:
     settings = {"scene": scene.name, "particles": scene.state.num_particles, "steps": args.steps}
     settings |= dataclasses.asdict(scene.config)
     recorder.settings(settings, ["final/density_error_mean", "final/max_speed", "final/particles_outside"])
+    if not args.resume:
+        recorder.frame(start, state, {})  # the initial condition (a resumed run wrote it before)
     result = run(
         sim,
         state,
@@ -152,7 +154,7 @@ def cmd_simulate(args) -> int:
         "history": history,
     }
     write_bytes_atomic(out / "summary.json", json.dumps(summary, indent=2, default=json_default).encode())
-    print(f"wrote {len(history)} frames to {recorder.frames_dir} and {out / 'summary.json'}")
+    print(f"wrote {recorder.frame_count} frames to {recorder.frames_dir} and {out / 'summary.json'}")
     if animation is not None:
         print(f"animation: {animation}")
     if result.status == "diverged":
