@@ -36,6 +36,9 @@ torch reference instead when they require grad). Double backward is not supporte
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
+
 import torch
 from torch import Tensor
 
@@ -92,355 +95,201 @@ def _launch(op: int, xq: Tensor, xs: Tensor, index: Tensor, count: Tensor, param
         return lib.pair_sum_cuda(*args, torch.cuda.current_stream().cuda_stream)
 
 
-def _vec(x: Tensor) -> Tensor:
-    return x.new_empty(x.shape)
+@dataclasses.dataclass(frozen=True)
+class _PairOp:
+    """How one fused sum is called: its arguments, kernel parameters, output and gradients.
+
+    Every op takes ``(x, [x_boundary], index, count, *values, *scalars, periods)``;
+    ``values`` are per-source (or per-query) tensors passed to the kernel under ``keys``;
+    ``params(**scalars)`` builds the kernel's parameter list; the output is ``(N,)``
+    (``"scalar"``) or ``(N, dim)`` (``"vec"``); ``grads`` names the inputs the backward op
+    returns gradients for, in the kernel's output order; the boundary ops' ``x_boundary``
+    and the values not in ``grads`` are static (no gradient).
+    """
+
+    name: str
+    code: int
+    boundary: bool
+    values: tuple[str, ...]
+    keys: tuple[str, ...]
+    scalars: tuple[tuple[str, str], ...]
+    params: object
+    out: str
+    grads: tuple[str, ...]
+    doc: str
+    check: object = None  # optional ``check(arguments)`` raising ValueError on a bad scalar
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        lead = ("x", "x_boundary") if self.boundary else ("x",)
+        return (*lead, "index", "count", *self.values, *(n for n, _ in self.scalars), "periods")
+
+    def schema(self, backward: bool) -> str:
+        tensors = [f"Tensor {n}" for n in self.inputs[: len(self.inputs) - len(self.scalars) - 1]]
+        args = ["Tensor grad"] * backward + tensors + [f"{t} {n}" for n, t in self.scalars] + ["float[] periods"]
+        outs = "Tensor" if not backward or len(self.grads) == 1 else f"({', '.join(['Tensor'] * len(self.grads))})"
+        return f"({', '.join(args)}) -> {outs}"
+
+    def launch(self, args: dict, grad: Tensor | None = None) -> list[Tensor]:
+        values = {k: args[n] for n, k in zip(self.values, self.keys)}
+        params = self.params(args["h"], **{n: args[n] for n, _ in self.scalars if n != "h"})
+        sources = args["x_boundary"] if self.boundary else args["x"]
+        code = self.code + (BACKWARD if grad is not None else 0)
+        return _launch(code, args["x"], sources, args["index"], args["count"], params, args["periods"], g=grad,
+                       **values)  # fmt: skip
 
 
-def _scalar(x: Tensor) -> Tensor:
-    return x.new_empty(x.shape[:1])
+def _shape(x: Tensor, kind: str) -> Tensor:
+    return x.new_empty(x.shape if kind == "vec" else x.shape[:1])
 
 
-def _no_boundary_grad(ctx, name: str, *positions: int) -> None:
-    if any(ctx.needs_input_grad[p] for p in positions):
-        raise NotImplementedError(
-            f"torchsph::{name}: gradients with respect to the boundary positions or masses are not supported "
-            "(static buffers); torchsph.sph.pairsum uses the torch reference when they require grad"
-        )
+def _register(spec: _PairOp):
+    """The op ``torchsph::<name>`` with its fake, its backward op (and fake) and autograd."""
+    names = spec.inputs
+    signature = inspect.Signature([inspect.Parameter(n, inspect.Parameter.POSITIONAL_OR_KEYWORD) for n in names])
+
+    def forward(*args, **kwargs):
+        bound = signature.bind(*args, **kwargs).arguments
+        if spec.check is not None:
+            spec.check(bound)
+        return spec.launch(bound)[0]
+
+    def backward(grad, *args):
+        outs = spec.launch(dict(zip(names, args)), grad=grad)
+        return outs[0] if len(spec.grads) == 1 else tuple(outs)
+
+    forward.__signature__ = signature
+    forward.__doc__ = spec.doc
+    forward.__name__ = forward.__qualname__ = spec.name
+    backward.__name__ = backward.__qualname__ = f"{spec.name}_backward"
+    op = torch.library.custom_op(f"torchsph::{spec.name}", forward, mutates_args=(), schema=spec.schema(False))
+    back = torch.library.custom_op(
+        f"torchsph::{spec.name}_backward", backward, mutates_args=(), schema=spec.schema(True)
+    )
+    op.register_fake(lambda *args: _shape(args[0], spec.out))
+    grad_of = [names.index(g) for g in spec.grads]  # a gradient has the shape of its input
+
+    def backward_fake(grad, *args):
+        outs = tuple(torch.empty_like(args[i]) for i in grad_of)
+        return outs[0] if len(outs) == 1 else outs
+
+    back.register_fake(backward_fake)
+    saved = [n for n in names if n not in dict(spec.scalars) and n != "periods"]
+    static = [names.index(n) for n in ("x_boundary", *spec.values) if spec.boundary and n not in spec.grads]
+
+    def setup_context(ctx, inputs, output):
+        ctx.save_for_backward(*inputs[: len(saved)])
+        ctx.args = inputs[len(saved) :]
+
+    def grad_fn(ctx, grad):
+        if any(ctx.needs_input_grad[i] for i in static):
+            raise NotImplementedError(
+                f"torchsph::{spec.name}: gradients with respect to the boundary positions or masses are not "
+                "supported (static buffers); torchsph.sph.pairsum uses the torch reference when they require grad"
+            )
+        if not any(ctx.needs_input_grad[names.index(g)] for g in spec.grads):
+            return (None,) * len(names)
+        outs = back(grad, *ctx.saved_tensors, *ctx.args)
+        outs = (outs,) if len(spec.grads) == 1 else outs
+        by_name = dict(zip(spec.grads, outs))
+        return tuple(by_name.get(n) for n in names)
+
+    op.register_autograd(grad_fn, setup_context=setup_context)
+    return op, back
 
 
-# ---------------------------------------------------------------------------- density
+def _check_tensile_exponent(args: dict) -> None:
+    if args["tensile_n"] < 0:
+        raise ValueError(f"tensile_n must be >= 0, got {args['tensile_n']}")
 
 
-@torch.library.custom_op("torchsph::density_fluid", mutates_args=())
-def density_fluid(
-    x: Tensor, index: Tensor, count: Tensor, mass: Tensor, h: float, kernel: int, c_kernel: float, periods: list[float]
-) -> Tensor:
+_DENSITY_SCALARS = (("h", "float"), ("kernel", "int"), ("c_kernel", "float"))
+_SPIKY_SCALARS = (("h", "float"), ("c_spiky", "float"))
+
+
+def _density_params(h, kernel, c_kernel):
+    return _params(h, c_density=c_kernel, kernel=kernel)
+
+
+def _spiky_params(h, c_spiky):
+    return _params(h, c_spiky=c_spiky)
+
+
+density_fluid, density_fluid_backward = _register(_PairOp(
+    "density_fluid", DENSITY_FLUID, False, ("mass",), ("m",), _DENSITY_SCALARS, _density_params, "scalar",
+    ("x", "mass"),
     """``(N,)`` ``rho_i = sum_j m_j W(r_ij)`` in kg/m^dim, sources = queries (self included in the table).
 
-    ``mass``: ``(N,)`` kg; ``kernel``: :data:`DENSITY_KERNEL_CODES` (0 spiky ``c (h - r)^3``,
-    1 poly6 ``c (h^2 - r^2)^3``); ``c_kernel``: its normalisation (``spiky_constant`` or
-    ``poly6_constant`` of :mod:`torchsph.sph.kernels`). Differentiable in ``x`` and ``mass``.
-    """
-    p = _params(h, c_density=c_kernel, kernel=kernel)
-    return _launch(DENSITY_FLUID, x, x, index, count, p, periods, m=mass)[0]
+    ``density_fluid(x, index, count, mass, h, kernel, c_kernel, periods)``. ``mass``: ``(N,)``
+    kg; ``kernel``: :data:`DENSITY_KERNEL_CODES` (0 spiky ``c (h - r)^3``, 1 poly6
+    ``c (h^2 - r^2)^3``); ``c_kernel``: its normalisation (``spiky_constant`` or
+    ``poly6_constant`` of :mod:`torchsph.sph.kernels`). Differentiable in ``x`` and ``mass``;
+    ``density_fluid_backward(grad, ...)`` gives ``(grad_x (N, dim), grad_mass (N,))``.
+    """,
+))  # fmt: skip
 
-
-@density_fluid.register_fake
-def _(x, index, count, mass, h, kernel, c_kernel, periods):
-    return _scalar(x)
-
-
-@torch.library.custom_op("torchsph::density_fluid_backward", mutates_args=())
-def density_fluid_backward(
-    grad: Tensor,
-    x: Tensor,
-    index: Tensor,
-    count: Tensor,
-    mass: Tensor,
-    h: float,
-    kernel: int,
-    c_kernel: float,
-    periods: list[float],
-) -> tuple[Tensor, Tensor]:
-    """``(grad_x (N, dim), grad_mass (N,))`` of ``sum_i grad_i rho_i`` (``grad``: ``(N,)``)."""
-    p = _params(h, c_density=c_kernel, kernel=kernel)
-    gx, gm = _launch(DENSITY_FLUID + BACKWARD, x, x, index, count, p, periods, m=mass, g=grad)
-    return gx, gm
-
-
-@density_fluid_backward.register_fake
-def _(grad, x, index, count, mass, h, kernel, c_kernel, periods):
-    return _vec(x), _scalar(x)
-
-
-def _density_fluid_setup(ctx, inputs, output):
-    x, index, count, mass, h, kernel, c_kernel, periods = inputs
-    ctx.save_for_backward(x, index, count, mass)
-    ctx.args = (h, kernel, c_kernel, periods)
-
-
-def _density_fluid_grad(ctx, grad):
-    x, index, count, mass = ctx.saved_tensors
-    gx, gm = density_fluid_backward(grad, x, index, count, mass, *ctx.args)
-    return gx, None, None, gm, None, None, None, None
-
-
-density_fluid.register_autograd(_density_fluid_grad, setup_context=_density_fluid_setup)
-
-
-@torch.library.custom_op("torchsph::density_boundary", mutates_args=())
-def density_boundary(
-    x: Tensor,
-    x_boundary: Tensor,
-    index: Tensor,
-    count: Tensor,
-    boundary_mass: Tensor,
-    h: float,
-    kernel: int,
-    c_kernel: float,
-    periods: list[float],
-) -> Tensor:
+density_boundary, density_boundary_backward = _register(_PairOp(
+    "density_boundary", DENSITY_BOUNDARY, True, ("boundary_mass",), ("m",), _DENSITY_SCALARS, _density_params,
+    "scalar", ("x",),
     """``(N,)`` ``sum_b Psi_b W(r_ib)`` in kg/m^dim over static sources ``x_boundary`` ``(Nb, dim)``.
 
-    ``boundary_mass``: ``(Nb,)`` Akinci ``Psi_b`` in kg; ``kernel``, ``c_kernel`` as
-    :func:`density_fluid`. Differentiable in ``x`` only (see the module docstring).
-    """
-    p = _params(h, c_density=c_kernel, kernel=kernel)
-    return _launch(DENSITY_BOUNDARY, x, x_boundary, index, count, p, periods, m=boundary_mass)[0]
+    ``density_boundary(x, x_boundary, index, count, boundary_mass, h, kernel, c_kernel,
+    periods)``. ``boundary_mass``: ``(Nb,)`` Akinci ``Psi_b`` in kg; ``kernel``, ``c_kernel``
+    as :func:`density_fluid`. Differentiable in ``x`` only (see the module docstring);
+    ``density_boundary_backward(grad, ...)`` gives ``grad_x`` ``(N, dim)``.
+    """,
+))  # fmt: skip
 
-
-@density_boundary.register_fake
-def _(x, x_boundary, index, count, boundary_mass, h, kernel, c_kernel, periods):
-    return _scalar(x)
-
-
-@torch.library.custom_op("torchsph::density_boundary_backward", mutates_args=())
-def density_boundary_backward(
-    grad: Tensor,
-    x: Tensor,
-    x_boundary: Tensor,
-    index: Tensor,
-    count: Tensor,
-    boundary_mass: Tensor,
-    h: float,
-    kernel: int,
-    c_kernel: float,
-    periods: list[float],
-) -> Tensor:
-    """``grad_x`` ``(N, dim)`` of ``sum_i grad_i rho_i`` for :func:`density_boundary`."""
-    p = _params(h, c_density=c_kernel, kernel=kernel)
-    return _launch(DENSITY_BOUNDARY + BACKWARD, x, x_boundary, index, count, p, periods, m=boundary_mass, g=grad)[0]
-
-
-@density_boundary_backward.register_fake
-def _(grad, x, x_boundary, index, count, boundary_mass, h, kernel, c_kernel, periods):
-    return _vec(x)
-
-
-def _density_boundary_setup(ctx, inputs, output):
-    x, x_boundary, index, count, boundary_mass, h, kernel, c_kernel, periods = inputs
-    ctx.save_for_backward(x, x_boundary, index, count, boundary_mass)
-    ctx.args = (h, kernel, c_kernel, periods)
-
-
-def _density_boundary_grad(ctx, grad):
-    _no_boundary_grad(ctx, "density_boundary", 1, 4)
-    x, xb, index, count, mb = ctx.saved_tensors
-    gx = density_boundary_backward(grad, x, xb, index, count, mb, *ctx.args) if ctx.needs_input_grad[0] else None
-    return gx, None, None, None, None, None, None, None, None
-
-
-density_boundary.register_autograd(_density_boundary_grad, setup_context=_density_boundary_setup)
-
-
-# -------------------------------------------------------------------------- viscosity
-
-
-@torch.library.custom_op("torchsph::viscosity", mutates_args=())
-def viscosity(
-    x: Tensor, index: Tensor, count: Tensor, velocity: Tensor, volume: Tensor, h: float, c_visc: float,
-    periods: list[float],
-) -> Tensor:  # fmt: skip
+viscosity, viscosity_backward = _register(_PairOp(
+    "viscosity", VISCOSITY, False, ("velocity", "volume"), ("v", "vol"), (("h", "float"), ("c_visc", "float")),
+    lambda h, c_visc: _params(h, c_visc=c_visc), "vec", ("x", "velocity", "volume"),
     """``(N, dim)`` ``sum_j V_j (v_j - v_i) c_v (h - r_ij)`` in 1/s (times ``nu``: m/s^2).
 
-    ``velocity``: ``(N, dim)`` m/s; ``volume``: ``(N,)`` ``m / rho`` in m^dim; ``c_visc``:
-    ``viscosity_laplacian_constant``. Differentiable in ``x``, ``velocity`` and ``volume``.
-    """
-    p = _params(h, c_visc=c_visc)
-    return _launch(VISCOSITY, x, x, index, count, p, periods, v=velocity, vol=volume)[0]
+    ``viscosity(x, index, count, velocity, volume, h, c_visc, periods)``. ``velocity``:
+    ``(N, dim)`` m/s; ``volume``: ``(N,)`` ``m / rho`` in m^dim; ``c_visc``:
+    ``viscosity_laplacian_constant``. Differentiable in ``x``, ``velocity`` and ``volume``;
+    ``viscosity_backward(grad, ...)`` gives ``(grad_x, grad_velocity, grad_volume)``.
+    """,
+))  # fmt: skip
 
-
-@viscosity.register_fake
-def _(x, index, count, velocity, volume, h, c_visc, periods):
-    return _vec(x)
-
-
-@torch.library.custom_op("torchsph::viscosity_backward", mutates_args=())
-def viscosity_backward(
-    grad: Tensor, x: Tensor, index: Tensor, count: Tensor, velocity: Tensor, volume: Tensor, h: float,
-    c_visc: float, periods: list[float],
-) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
-    """``(grad_x (N, dim), grad_velocity (N, dim), grad_volume (N,))`` for :func:`viscosity`."""
-    p = _params(h, c_visc=c_visc)
-    gx, gv, gvol = _launch(VISCOSITY + BACKWARD, x, x, index, count, p, periods, v=velocity, vol=volume, g=grad)
-    return gx, gv, gvol
-
-
-@viscosity_backward.register_fake
-def _(grad, x, index, count, velocity, volume, h, c_visc, periods):
-    return _vec(x), _vec(x), _scalar(x)
-
-
-def _viscosity_setup(ctx, inputs, output):
-    x, index, count, velocity, volume, h, c_visc, periods = inputs
-    ctx.save_for_backward(x, index, count, velocity, volume)
-    ctx.args = (h, c_visc, periods)
-
-
-def _viscosity_grad(ctx, grad):
-    x, index, count, velocity, volume = ctx.saved_tensors
-    gx, gv, gvol = viscosity_backward(grad, x, index, count, velocity, volume, *ctx.args)
-    return gx, None, None, gv, gvol, None, None, None
-
-
-viscosity.register_autograd(_viscosity_grad, setup_context=_viscosity_setup)
-
-
-# --------------------------------------------------------------------------- pressure
-
-
-@torch.library.custom_op("torchsph::pressure_fluid", mutates_args=())
-def pressure_fluid(
-    x: Tensor, index: Tensor, count: Tensor, mass: Tensor, q: Tensor, h: float, c_spiky: float, periods: list[float]
-) -> Tensor:
+pressure_fluid, pressure_fluid_backward = _register(_PairOp(
+    "pressure_fluid", PRESSURE_FLUID, False, ("mass", "q"), ("m", "q"), _SPIKY_SCALARS, _spiky_params, "vec",
+    ("x", "q", "mass"),
     """``(N, dim)`` ``-sum_j m_j (q_i + q_j) grad_i W_ij`` in m/s^2 (spiky gradient), sources = queries.
 
-    ``mass``: ``(N,)`` kg; ``q``: ``(N,)`` ``p / rho^2``; ``c_spiky``: ``spiky_constant``.
-    Differentiable in ``x``, ``mass`` and ``q``.
-    """
-    p = _params(h, c_spiky=c_spiky)
-    return _launch(PRESSURE_FLUID, x, x, index, count, p, periods, m=mass, q=q)[0]
+    ``pressure_fluid(x, index, count, mass, q, h, c_spiky, periods)``. ``mass``: ``(N,)`` kg;
+    ``q``: ``(N,)`` ``p / rho^2``; ``c_spiky``: ``spiky_constant``. Differentiable in ``x``,
+    ``mass`` and ``q``; ``pressure_fluid_backward(grad, ...)`` gives ``(grad_x (N, dim),
+    grad_q (N,), grad_mass (N,))``.
+    """,
+))  # fmt: skip
 
-
-@pressure_fluid.register_fake
-def _(x, index, count, mass, q, h, c_spiky, periods):
-    return _vec(x)
-
-
-@torch.library.custom_op("torchsph::pressure_fluid_backward", mutates_args=())
-def pressure_fluid_backward(
-    grad: Tensor, x: Tensor, index: Tensor, count: Tensor, mass: Tensor, q: Tensor, h: float, c_spiky: float,
-    periods: list[float],
-) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
-    """``(grad_x (N, dim), grad_q (N,), grad_mass (N,))`` for :func:`pressure_fluid`."""
-    p = _params(h, c_spiky=c_spiky)
-    gx, gq, gm = _launch(PRESSURE_FLUID + BACKWARD, x, x, index, count, p, periods, m=mass, q=q, g=grad)
-    return gx, gq, gm
-
-
-@pressure_fluid_backward.register_fake
-def _(grad, x, index, count, mass, q, h, c_spiky, periods):
-    return _vec(x), _scalar(x), _scalar(x)
-
-
-def _pressure_fluid_setup(ctx, inputs, output):
-    x, index, count, mass, q, h, c_spiky, periods = inputs
-    ctx.save_for_backward(x, index, count, mass, q)
-    ctx.args = (h, c_spiky, periods)
-
-
-def _pressure_fluid_grad(ctx, grad):
-    x, index, count, mass, q = ctx.saved_tensors
-    gx, gq, gm = pressure_fluid_backward(grad, x, index, count, mass, q, *ctx.args)
-    return gx, None, None, gm, gq, None, None, None
-
-
-pressure_fluid.register_autograd(_pressure_fluid_grad, setup_context=_pressure_fluid_setup)
-
-
-@torch.library.custom_op("torchsph::pressure_boundary", mutates_args=())
-def pressure_boundary(
-    x: Tensor, x_boundary: Tensor, index: Tensor, count: Tensor, boundary_mass: Tensor, q: Tensor, h: float,
-    c_spiky: float, periods: list[float],
-) -> Tensor:  # fmt: skip
+pressure_boundary, pressure_boundary_backward = _register(_PairOp(
+    "pressure_boundary", PRESSURE_BOUNDARY, True, ("boundary_mass", "q"), ("m", "q"), _SPIKY_SCALARS,
+    _spiky_params, "vec", ("x", "q"),
     """``(N, dim)`` ``-q_i sum_b Psi_b grad_i W_ib`` in m/s^2: the Akinci boundary pressure term.
 
+    ``pressure_boundary(x, x_boundary, index, count, boundary_mass, q, h, c_spiky, periods)``.
     ``boundary_mass``: ``(Nb,)`` ``Psi_b`` in kg; ``q``: ``(N,)`` ``p_i / rho_i^2`` of the
-    queries. Differentiable in ``x`` and ``q`` (see the module docstring).
-    """
-    p = _params(h, c_spiky=c_spiky)
-    return _launch(PRESSURE_BOUNDARY, x, x_boundary, index, count, p, periods, m=boundary_mass, q=q)[0]
+    queries. Differentiable in ``x`` and ``q`` (see the module docstring);
+    ``pressure_boundary_backward(grad, ...)`` gives ``(grad_x (N, dim), grad_q (N,))``.
+    """,
+))  # fmt: skip
 
-
-@pressure_boundary.register_fake
-def _(x, x_boundary, index, count, boundary_mass, q, h, c_spiky, periods):
-    return _vec(x)
-
-
-@torch.library.custom_op("torchsph::pressure_boundary_backward", mutates_args=())
-def pressure_boundary_backward(
-    grad: Tensor, x: Tensor, x_boundary: Tensor, index: Tensor, count: Tensor, boundary_mass: Tensor, q: Tensor,
-    h: float, c_spiky: float, periods: list[float],
-) -> tuple[Tensor, Tensor]:  # fmt: skip
-    """``(grad_x (N, dim), grad_q (N,))`` for :func:`pressure_boundary`."""
-    p = _params(h, c_spiky=c_spiky)
-    gx, gq = _launch(
-        PRESSURE_BOUNDARY + BACKWARD, x, x_boundary, index, count, p, periods, m=boundary_mass, q=q, g=grad
-    )
-    return gx, gq
-
-
-@pressure_boundary_backward.register_fake
-def _(grad, x, x_boundary, index, count, boundary_mass, q, h, c_spiky, periods):
-    return _vec(x), _scalar(x)
-
-
-def _pressure_boundary_setup(ctx, inputs, output):
-    x, x_boundary, index, count, boundary_mass, q, h, c_spiky, periods = inputs
-    ctx.save_for_backward(x, x_boundary, index, count, boundary_mass, q)
-    ctx.args = (h, c_spiky, periods)
-
-
-def _pressure_boundary_grad(ctx, grad):
-    _no_boundary_grad(ctx, "pressure_boundary", 1, 4)
-    x, xb, index, count, mb, q = ctx.saved_tensors
-    gx, gq = pressure_boundary_backward(grad, x, xb, index, count, mb, q, *ctx.args)
-    return gx, None, None, None, None, gq, None, None, None
-
-
-pressure_boundary.register_autograd(_pressure_boundary_grad, setup_context=_pressure_boundary_setup)
-
-
-# ------------------------------------------------------------- concentration gradient
-
-
-@torch.library.custom_op("torchsph::concentration_gradient", mutates_args=())
-def concentration_gradient(
-    x: Tensor, index: Tensor, count: Tensor, volume: Tensor, h: float, c_spiky: float, w_dx: float,
-    tensile_r: float, tensile_n: int, periods: list[float],
-) -> Tensor:  # fmt: skip
+concentration_gradient, concentration_gradient_backward = _register(_PairOp(
+    "concentration_gradient", SHIFTING, False, ("volume",), ("vol",),
+    (("h", "float"), ("c_spiky", "float"), ("w_dx", "float"), ("tensile_r", "float"), ("tensile_n", "int")),
+    lambda h, c_spiky, w_dx, tensile_r, tensile_n: _params(
+        h, c_spiky=c_spiky, w_dx=w_dx, tensile_r=tensile_r, tensile_n=tensile_n
+    ),
+    "vec", ("x", "volume"),
     """``(N, dim)`` ``sum_j V_j (1 + R (W_ij / W(dx))^n) grad_i W_ij`` in 1/m (Lind et al. 2012 shifting).
 
-    ``volume``: ``(N,)`` m^dim; ``w_dx``: spiky ``W`` at the initial spacing (1/m^dim);
-    ``tensile_r``, ``tensile_n``: ``R`` and ``n >= 0``. Differentiable in ``x`` and ``volume``.
-    """
-    if tensile_n < 0:
-        raise ValueError(f"tensile_n must be >= 0, got {tensile_n}")
-    p = _params(h, c_spiky=c_spiky, w_dx=w_dx, tensile_r=tensile_r, tensile_n=tensile_n)
-    return _launch(SHIFTING, x, x, index, count, p, periods, vol=volume)[0]
-
-
-@concentration_gradient.register_fake
-def _(x, index, count, volume, h, c_spiky, w_dx, tensile_r, tensile_n, periods):
-    return _vec(x)
-
-
-@torch.library.custom_op("torchsph::concentration_gradient_backward", mutates_args=())
-def concentration_gradient_backward(
-    grad: Tensor, x: Tensor, index: Tensor, count: Tensor, volume: Tensor, h: float, c_spiky: float, w_dx: float,
-    tensile_r: float, tensile_n: int, periods: list[float],
-) -> tuple[Tensor, Tensor]:  # fmt: skip
-    """``(grad_x (N, dim), grad_volume (N,))`` for :func:`concentration_gradient`."""
-    p = _params(h, c_spiky=c_spiky, w_dx=w_dx, tensile_r=tensile_r, tensile_n=tensile_n)
-    gx, gvol = _launch(SHIFTING + BACKWARD, x, x, index, count, p, periods, vol=volume, g=grad)
-    return gx, gvol
-
-
-@concentration_gradient_backward.register_fake
-def _(grad, x, index, count, volume, h, c_spiky, w_dx, tensile_r, tensile_n, periods):
-    return _vec(x), _scalar(x)
-
-
-def _shifting_setup(ctx, inputs, output):
-    x, index, count, volume, h, c_spiky, w_dx, tensile_r, tensile_n, periods = inputs
-    ctx.save_for_backward(x, index, count, volume)
-    ctx.args = (h, c_spiky, w_dx, tensile_r, tensile_n, periods)
-
-
-def _shifting_grad(ctx, grad):
-    x, index, count, volume = ctx.saved_tensors
-    gx, gvol = concentration_gradient_backward(grad, x, index, count, volume, *ctx.args)
-    return gx, None, None, gvol, None, None, None, None, None, None
-
-
-concentration_gradient.register_autograd(_shifting_grad, setup_context=_shifting_setup)
+    ``concentration_gradient(x, index, count, volume, h, c_spiky, w_dx, tensile_r, tensile_n,
+    periods)``. ``volume``: ``(N,)`` m^dim; ``w_dx``: spiky ``W`` at the initial spacing
+    (1/m^dim); ``tensile_r``, ``tensile_n``: ``R`` and ``n >= 0``. Differentiable in ``x``
+    and ``volume``; ``concentration_gradient_backward(grad, ...)`` gives ``(grad_x (N, dim),
+    grad_volume (N,))``.
+    """,
+    check=_check_tensile_exponent,
+))  # fmt: skip
