@@ -112,21 +112,20 @@ def worker_peer(args) -> dict:
         base = sph.Exec.SimulatorBase()
         base.init(sceneFile=str(scene), useGui=False, outputDir=tmp, initialPause=False, useCache=False,
                   stopAt=total * DT - 0.5 * DT)  # fmt: skip
-        stamps, speeds, model = [], [], {}
+        stamps, speeds, final = [], [], {}
 
         def on_step():
             stamps.append(time.perf_counter())
-            if not model:
-                model["fluid"] = sph.Simulation.getCurrent().getFluidModel(0)
+            fm = sph.Simulation.getCurrent().getFluidModel(0)
             if args.sample_every and len(stamps) % args.sample_every == 0:
-                fm = model["fluid"]
                 v = np.array([np.ravel(fm.getVelocity(i)) for i in range(fm.numActiveParticles())])
                 speeds.append((len(stamps), float(np.linalg.norm(v, axis=1).max())))
+            if len(stamps) == total:  # the model is freed when run() returns: read it now
+                final["x"] = np.array([np.ravel(fm.getPosition(i)) for i in range(fm.numActiveParticles())])
 
         base.setTimeStepCB(on_step)
         base.run()
-        fm = model["fluid"]
-        x = np.array([np.ravel(fm.getPosition(i)) for i in range(fm.numActiveParticles())])
+        x = final["x"]
     timed = stamps[args.warmup :]
     per_step = [b - a for a, b in zip(timed[:-1], timed[1:])]
     return {
