@@ -1,6 +1,7 @@
 """Acceptance benchmark of the learned simulator (issue 13): GNS-5-64 on a fresh water-drop dataset.
 
     python benchmarks/train.py [--data runs/bench_train/data] [--out runs/bench_train/run] [--threads 2]
+                               [--steps 3000] [--set section.key=value]... [--image PNG]
 
 1. Generates ``datasets/water_drop_bench_2d.toml`` (293-600 fluid particles, mean about 430; 8 train /
    2 valid / 2 test trajectories of 150 frames) with ``torchsph generate`` unless ``--data``
@@ -49,6 +50,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--image", default=None, help="also save a side-by-side PNG of the last test frame here")
+    p.add_argument("--set", action="append", default=[], metavar="section.key=value",
+                   help="override a value of the benchmark config (diagnostic runs; the acceptance run uses none)")
     args = p.parse_args(argv)
 
     import torch
@@ -64,7 +67,7 @@ def main(argv=None) -> int:
     if out.exists() and any((out / "checkpoints").glob("*.pt")):
         raise SystemExit(f"{out} already holds a run; remove it or pass another --out")
     cfg = C.load(CONFIG, [f'data.path="{data}"', f'log.out="{out}"', f"train.steps={args.steps}",
-                          f"train.threads={args.threads}"])
+                          f"train.threads={args.threads}", *args.set])
     trainer = Trainer(cfg, resume=False)
     t0 = time.perf_counter()
     summary = trainer.run()  # training, periodic validation, final checkpoint (test_at_end is off)
@@ -91,7 +94,7 @@ def main(argv=None) -> int:
         "inside_bounds_ge_99pct": gns["inside_min"] >= 0.99,
     }
     report = {
-        "steps": summary["step"], "threads": args.threads, "generation_time_s": gen_time,
+        "steps": summary["step"], "threads": args.threads, "overrides": args.set, "generation_time_s": gen_time,
         "train_time_s": train_time, "train_plus_eval_time_s": total_time,
         "steps_per_s": summary["steps_run"] / train_time,
         "final_train_loss": summary["final_loss"], "validation": val,
@@ -112,6 +115,8 @@ def main(argv=None) -> int:
           f"mean {gns['inside_mean']:.4f} (needs >= 0.99)")
     for name, ok in checks.items():
         print(f"  {'PASS' if ok else 'FAIL'}  {name}")
+    if args.set or args.steps != 3000:
+        print(f"(diagnostic run: steps={args.steps}, overrides {args.set}; not the acceptance configuration)")
     trainer.close()
     return 0 if all(checks.values()) else 1
 
