@@ -1,0 +1,100 @@
+"""Wall diagnostics of the dam break with the wall projection off (issue 15).
+
+Runs ``torchsph.dam_break`` with ``enforce_domain=False`` (particles that cross a wall are not
+projected back) and prints, every ``--every`` steps, the maximum speed over the chunk, the
+fastest particles and where they are, the particles outside the tank, the density errors
+and the PCISPH iterations; at the end the peak speed. Variants of the solver and the walls
+are flags, so the causes can be told apart:
+
+    python benchmarks/walls.py --dim 3                         # the 44,649-particle reference scene
+    python benchmarks/walls.py --dim 3 --spacing 0.1           # the same block and tank, 5,120 particles
+    python benchmarks/walls.py --dim 3 --spacing 0.1 --layers 3 | --dt 0.001 | --tolerance 0.001 | --own-sum
+    python benchmarks/walls.py --dim 2 --width 0.25 --resolution 40   # a 2D column of width a, height 2a
+
+3D: the reference block (1.65 x 2.05 x 1.65 m) in the 4 x 3 x 1.8 m tank. 2D: a column of
+``width`` x ``2 width`` at spacing ``width / resolution`` in a ``4 width`` x ``2.5 width``
+tank; the front position ``Z = x_front / width`` and ``T = t sqrt(2 g / width)`` are printed
+for comparison with Martin & Moyce.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+
+import torch
+
+import torchsph
+from torchsph.sph.boundary import boundary_particles
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--dim", type=int, choices=(2, 3), default=3)
+    p.add_argument("--spacing", type=float, default=0.05, help="3D particle spacing in m")
+    p.add_argument("--width", type=float, default=0.25, help="2D column width a in m")
+    p.add_argument("--resolution", type=int, default=40, help="2D particles across the column")
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--every", type=int, default=10)
+    p.add_argument("--dt", type=float, default=0.002, help="time step in s")
+    p.add_argument("--iterations", type=int, default=3, help="PCISPH iterations (the minimum with --tolerance)")
+    p.add_argument("--tolerance", type=float, default=None, help="PCISPH mean density-error tolerance")
+    p.add_argument("--layers", type=int, default=None, help="wall particle layers (default: fill the support)")
+    p.add_argument("--own-sum", action="store_true", help="Akinci's own-sum wall volumes instead of lattice ones")
+    p.add_argument("--project", action="store_true", help="keep the wall projection on")
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    if args.dim == 3:
+        n = [round(1.65 / args.spacing), round(2.05 / args.spacing), round(1.65 / args.spacing)]
+        scene = torchsph.dam_break(dim=3, particles=n, spacing=args.spacing, boundary_layers=args.layers)
+        width = None
+    else:
+        width, res = args.width, args.resolution
+        scene = torchsph.dam_break(dim=2, particles=(res, 2 * res), spacing=width / res, tank=(4 * width, 2.5 * width),
+                                   boundary_layers=args.layers)  # fmt: skip
+    cfg = dataclasses.replace(scene.config, dt=args.dt, pressure_iterations=args.iterations,
+                              pressure_tolerance=args.tolerance, max_pressure_iterations=max(50, args.iterations))
+    scene = dataclasses.replace(scene, config=cfg)
+    if args.own_sum:
+        walls = boundary_particles(scene.boundary.positions, cfg.support_radius, cfg.rest_density,
+                                   kernel=cfg.density_kernel)  # fmt: skip
+        ratio = float((walls.mass / scene.boundary.mass).median())
+        print(f"own-sum wall volumes: median {ratio:.3f} x the lattice one")
+        scene = dataclasses.replace(scene, boundary=walls)
+    sim = scene.simulator(enforce_domain=args.project, track_enstrophy=False)
+    lo, hi = (torch.tensor(c) for c in scene.domain)
+    print(f"{scene.state.num_particles} particles, spacing {cfg.spacing:g} m, h {cfg.support_radius:g} m, "
+          f"dt {cfg.dt:g} s, {scene.boundary.num_particles} wall particles")  # fmt: skip
+    peak = [0.0]
+    start = time.perf_counter()
+
+    def record(step, state, diag):
+        x, speed = state.positions, state.velocities.norm(dim=1)
+        out = int((~((x >= lo) & (x <= hi)).all(1)).sum())
+        chunk_max = float(diag["max_speed"].max())
+        peak[0] = max(peak[0], chunk_max)
+        fastest = "; ".join(
+            f"{float(speed[i]):.2f} at ({', '.join(f'{float(c):.3f}' for c in x[i])})"
+            for i in torch.argsort(speed, descending=True)[:2]
+        )
+        front = ""
+        if width is not None:
+            t_star = step * cfg.dt * math.sqrt(2 * 9.81 / width)
+            front = f" T={t_star:4.2f} Z={(float(x[:, 0].max()) + cfg.spacing / 2) / width:5.3f}"
+        print(f"step {step:4d}{front} max speed {chunk_max:6.2f} m/s [{fastest}] outside {out} "
+              f"density error max {float(diag['density_error_max'].max()):.3f} "
+              f"mean {float(diag['density_error_mean'].mean()):.4f} "
+              f"iterations {float(diag['pressure_iterations'].float().mean()):.1f} "
+              f"({time.perf_counter() - start:.0f} s)", flush=True)  # fmt: skip
+
+    sim.run(scene.state, args.steps, check_every=args.every, callback=record)
+    print(f"peak speed {peak[0]:.2f} m/s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
