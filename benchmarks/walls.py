@@ -9,6 +9,7 @@ are flags, so the causes can be told apart:
     python benchmarks/walls.py --dim 3                         # the 44,649-particle reference scene
     python benchmarks/walls.py --dim 3 --spacing 0.1           # the same block and tank, 5,120 particles
     python benchmarks/walls.py --dim 3 --spacing 0.1 --layers 3 | --dt 0.001 | --tolerance 0.001 | --own-sum
+    python benchmarks/walls.py --dim 3 --spacing 0.1 --extrapolated-wall-pressure
     python benchmarks/walls.py --dim 2 --width 0.25 --resolution 40   # a 2D column of width a, height 2a
 
 3D: the reference block (1.65 x 2.05 x 1.65 m) in the 4 x 3 x 1.8 m tank. 2D: a column of
@@ -27,7 +28,38 @@ import time
 import torch
 
 import torchsph
+from torchsph.sph import pcisph
 from torchsph.sph.boundary import boundary_particles
+from torchsph.sph.kernels import spiky
+from torchsph.sph.pairsum import pressure_sum
+
+
+def extrapolated_wall_pressure(gravity, rest_density):
+    """An experiment, for this process only: a ``PCISPHPressure._pressure_acceleration`` whose wall
+    term uses ``q = max(p_i / rho_i^2, p_b / rho0^2)`` with the wall pressure ``p_b`` extrapolated
+    from the fluid around each wall particle (Adami et al. 2012, static walls):
+    ``p_b = (sum_f p_f W_bf + g . sum_f rho_f (x_b - x_f) W_bf) / sum_f W_bf``, so a free-surface
+    particle pushed into the wall meets the pressure of the fluid behind it. Pure torch."""
+    g = torch.tensor(gravity)
+
+    def acceleration(self, ctx, pressure, inv_rho_sq):
+        q = pressure * inv_rho_sq
+        acc = pressure_sum(ctx.fluid_pairs, q, ctx.state.masses, q)
+        pairs = ctx.boundary_pairs
+        if pairs is not None:
+            table, mask = pairs.table, pairs.table.mask.to(q.dtype)
+            w = spiky(pairs.r, pairs.h, pairs.dim) * mask  # (N, K)
+            walls, flat = pairs.x_source.shape[0], pairs.table.index.reshape(-1)
+            hydrostatic = ctx.density[:, None] * -(pairs.x_ij * g.to(q.dtype)).sum(-1)  # rho_f g . (x_b - x_f)
+            num = q.new_zeros(walls + 1).index_add_(0, flat, ((pressure[:, None] + hydrostatic) * w).reshape(-1))
+            den = q.new_zeros(walls + 1).index_add_(0, flat, w.reshape(-1))
+            p_wall = torch.where(den > 0, num / den.clamp(min=1e-30), torch.zeros_like(num)).clamp(min=0.0)
+            q_pair = torch.maximum(q[:, None], (p_wall / rest_density**2)[table.index])
+            psi = torch.cat([ctx.boundary_mass, ctx.boundary_mass.new_zeros(1)])[table.index]
+            acc = acc - ((psi * q_pair * mask)[..., None] * pairs.grad_w).sum(1)
+        return self.alpha * acc
+
+    return acceleration
 
 
 def main(argv=None) -> int:
@@ -44,6 +76,8 @@ def main(argv=None) -> int:
     p.add_argument("--layers", type=int, default=None, help="wall particle layers (default: fill the support)")
     p.add_argument("--own-sum", action="store_true", help="Akinci's own-sum wall volumes instead of lattice ones")
     p.add_argument("--project", action="store_true", help="keep the wall projection on")
+    p.add_argument("--extrapolated-wall-pressure", action="store_true",
+                   help="experiment: the wall term with a pressure extrapolated from the fluid (see the function)")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -65,6 +99,8 @@ def main(argv=None) -> int:
         ratio = float((walls.mass / scene.boundary.mass).median())
         print(f"own-sum wall volumes: median {ratio:.3f} x the lattice one")
         scene = dataclasses.replace(scene, boundary=walls)
+    if args.extrapolated_wall_pressure:
+        pcisph.PCISPHPressure._pressure_acceleration = extrapolated_wall_pressure(cfg.gravity, cfg.rest_density)
     sim = scene.simulator(enforce_domain=args.project, track_enstrophy=False)
     lo, hi = (torch.tensor(c) for c in scene.domain)
     print(f"{scene.state.num_particles} particles, spacing {cfg.spacing:g} m, h {cfg.support_radius:g} m, "
