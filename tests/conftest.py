@@ -28,4 +28,4 @@ def pytest_terminal_summary(terminalreporter):
     skipped = terminalreporter.stats.get("skipped", [])
     cuda = [r for r in skipped if "cuda" in getattr(r, "keywords", {})]
     if cuda:
-        terminalreporter.write_line(f"CUDA tests skipped (no CUDA device): {len(cuda)}; run benchmarks/gpu.sh on a GPU")
+        terminalreporter.write_line(f"CUDA tests skipped (no CUDA device): {len(cuda)}; bash benchmarks/gpu.sh runs them on a GPU machine")

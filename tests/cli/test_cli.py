@@ -72,13 +72,33 @@ def test_bad_cli_value_is_a_clear_error(capsys, tmp_path):
     assert "dt must be finite and > 0" in capsys.readouterr().err
 
 
-def test_info_runs_as_module():
+def test_info_runs_as_module_and_reports_this_installation():
+    """``python -m torchsph info --json`` describes the interpreter it runs in: versions, the
+    thread count, and the backend that would run (forced to torch by the environment here)."""
+    import os
+
+    import torch
+
+    import torchsph
+
+    env = dict(os.environ, TORCHSPH_NEIGHBOR_BACKEND="torch", TORCHSPH_CPU_ISA="baseline")
     out = subprocess.run(
-        [sys.executable, "-m", "torchsph", "info", "--json"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "torchsph", "info", "--json"], capture_output=True, text=True, check=True, env=env
     )
     info = json.loads(out.stdout)
-    assert info["cuda_status"].startswith("unverified") or info["cuda_available"]
-    assert "torch" in info["neighbor_backends"]["available"]
+    assert (info["torchsph"], info["torch"], info["cuda_available"]) == (
+        torchsph.__version__, torch.__version__, torch.cuda.is_available()
+    )  # fmt: skip
+    nb = info["neighbor_backends"]
+    assert (nb["cpu"], nb["forced_by_env"], nb["cpu_isa_forced_by_env"], nb["cpu_instruction_set"]) == (
+        "torch", "torch", "baseline", "baseline"
+    )  # fmt: skip
+    assert nb["cpu_extension"] is None  # forced torch: nothing was built or loaded
+    assert info["devices"][0] == "cpu" and len(info["devices"]) == 1 + torch.cuda.device_count()
+    assert info["threads"] >= 1
+    from torchsph.cli.info import CUDA_VERIFIED
+
+    assert info["cuda_status"].startswith("verified" if CUDA_VERIFIED else "unverified")
 
 
 def test_outputs_never_overwrite_a_foreign_folder_or_an_old_run(tmp_path, capsys):

@@ -74,8 +74,10 @@ def test_tolerance_mode_synchronises_and_converges():
         _, diag = sim(state)
     assert det.syncs  # documented: one check per convergence test
     it = int(diag.pressure_iterations)
-    assert 3 <= it <= sc.config.max_pressure_iterations
-    assert float(diag.density_error_mean) < 0.001 or it == sc.config.max_pressure_iterations
+    # Measured: 4 iterations to a mean density error of 0.00098. The solve must stop because
+    # it converged, not because it gave up at the cap.
+    assert 3 <= it < sc.config.max_pressure_iterations
+    assert float(diag.density_error_mean) < 0.001
 
 
 def test_float32_and_float64_agree():
@@ -86,7 +88,12 @@ def test_float32_and_float64_agree():
     assert torch.allclose(runs[torch.float32], runs[torch.float64], atol=1e-4)
 
 
-def test_cpu_and_device_agree(device):
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a second device: compares a CPU run with a CUDA run")
+def test_cpu_and_cuda_agree():
+    """A CPU run against the same run on CUDA (no CPU-against-CPU parameter: it compared a run
+    with itself)."""
+    device = "cuda"
     sc = torchsph.dam_break(dim=3, particles=(5, 6, 5), spacing=0.05, tank=(0.6, 0.5, 0.4), dtype=torch.float64)
     ref = sc.simulator().run(sc.state, 10)
     sc_dev = torchsph.dam_break(
