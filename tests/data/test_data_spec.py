@@ -1,13 +1,19 @@
 """Spec validation (errors name the key) and per-trajectory reproducible sampling."""
 
 import copy
-import importlib.util
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from torchsph.data.families import sample_trajectory, trajectory_seed
 from torchsph.data.spec import load_spec, parse_spec
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 BASE = {
     "family": "drops",
@@ -67,15 +73,25 @@ def test_missing_required_key():
         parse_spec(raw)
 
 
-def test_multilevel_without_vorticity_module_is_a_clear_error():
+def test_multilevel_spec_builds_the_vorticity_config_it_names():
+    """``solver.vorticity = "multilevel"`` and its ``[vorticity]`` table reach the solver config;
+    ``"none"`` gives none, and a table without ``"multilevel"`` is refused."""
     from torchsph.data.simulate import solver_config
+    from torchsph.vorticity import VorticityConfig
 
-    spec = parse_spec(spec_with(("solver", "vorticity"), "multilevel"))
-    if importlib.util.find_spec("torchsph.vorticity") is None:
-        with pytest.raises(ValueError, match="torchsph.vorticity"):
-            solver_config(spec)
-    else:
-        assert solver_config(spec).vorticity is not None
+    plain = solver_config(parse_spec(BASE))
+    assert plain.vorticity is None
+    default = solver_config(parse_spec(spec_with(("solver", "vorticity"), "multilevel")))
+    assert default.vorticity == VorticityConfig()
+    raw = spec_with(("solver", "vorticity"), "multilevel")
+    raw["vorticity"] = {"levels": 2, "eps": [0.5, 0.1], "k_deform": 0.3}
+    cfg = solver_config(parse_spec(raw)).vorticity
+    assert (cfg.levels, tuple(cfg.eps), cfg.k_deform) == (2, (0.5, 0.1), 0.3)
+    assert (plain.spacing, plain.dt, plain.dim) == (0.02, 0.002, 2)
+    raw = copy.deepcopy(BASE)
+    raw["vorticity"] = {"levels": 2}
+    with pytest.raises(ValueError, match="solver.vorticity is 'none'"):
+        parse_spec(raw)
 
 
 def test_small_overrides_and_hash():
@@ -122,12 +138,51 @@ def test_dam_break_block_in_corner():
     assert init.positions.min().item() == pytest.approx(0.01)
 
 
-@pytest.mark.parametrize("name", ["water_drop_2d", "dam_break_2d", "dam_break_3d", "pour_3d"])
-def test_shipped_specs_parse(name):
+SHIPPED = sorted(p.stem for p in (Path(__file__).resolve().parents[2] / "datasets").glob("*.toml"))
+
+
+def _merged(raw: dict, small: bool) -> dict:
+    """The raw TOML with its ``[small]`` tables merged in (an independent reading of the file)."""
+    out = copy.deepcopy(raw)
+    for section, table in (raw.get("small", {}) if small else {}).items():
+        out.setdefault(section, {}).update(table)
+    return out
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_specs_give_the_trajectories_their_files_describe(name):
+    """Every shipped spec parses, full and small, into the numbers its TOML states, and its first
+    trajectories are lattices of the stated spacing inside the stated box, with a viscosity
+    in the stated range."""
+    from torchsph.data.simulate import solver_config
+
+    path = Path(__file__).resolve().parents[2] / "datasets" / f"{name}.toml"
+    assert len(SHIPPED) >= 6
+    raw = tomllib.loads(path.read_text())
     for small in (False, True):
-        spec = load_spec(f"datasets/{name}.toml", small=small)
-        assert spec.values["name"] == name
-        sample_trajectory(spec, "train", 0)
+        spec = load_spec(path, small=small)
+        want = _merged(raw, small)
+        assert spec.values["name"] == name and spec.dim == raw["dim"] == len(raw["box"]["size"])
+        assert spec.frames == want["trajectory"]["frames"] and spec.spacing == raw["solver"]["spacing"]
+        for split, count in want["splits"].items():
+            assert spec.split_sizes()[split] == count, (split, small)
+        cfg = solver_config(spec)
+        assert (cfg.dim, cfg.spacing, cfg.dt) == (raw["dim"], raw["solver"]["spacing"], raw["solver"]["dt"])
+        assert (cfg.vorticity is not None) == (raw["solver"].get("vorticity", "none") == "multilevel")
+        box = np.asarray(want["box"]["size"])
+        nu = raw["solver"].get("viscosity", 0.0)
+        lo, hi = (nu, nu) if np.isscalar(nu) else nu
+        for index in range(2):
+            init = sample_trajectory(spec, "train", index)
+            x = init.positions.numpy()
+            assert x.ndim == 2 and x.shape[1] == spec.dim and len(x) > 10, x.shape
+            assert (x > 0).all() and (x < box).all()
+            sites = np.round(x / spec.spacing - 0.5)
+            assert len(np.unique(sites.astype(int), axis=0)) == len(x)  # distinct lattice sites
+            if name != "taylor_green_2d":  # the vortex's particles start on the lattice exactly
+                assert np.allclose(x, (sites + 0.5) * spec.spacing, atol=1e-5)
+            assert lo - 1e-12 <= init.viscosity <= hi + 1e-12
+            assert np.isfinite(init.velocities.numpy()).all()
 
 
 OBSTACLE_3D = {
