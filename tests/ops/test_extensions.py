@@ -19,11 +19,31 @@ def test_backend_env_var_is_validated(monkeypatch):
         _extensions.requested_backend()
 
 
-def test_torch_backend_never_builds(monkeypatch):
-    monkeypatch.setenv(_extensions.BACKEND_ENV, "torch")
-    import torch
+def test_torch_backend_never_builds(monkeypatch, tmp_path):
+    """``TORCHSPH_NEIGHBOR_BACKEND=torch``: no build, import or cache lookup of a compiled module
+    happens anywhere a step reaches (backend queries, the neighbour search asked for
+    "compiled", the fused pair sums, a simulator step), and the cache folder stays empty."""
+    import torchsph
 
-    assert _extensions.backend_for(torch.device("cpu")) == "torch"
+    monkeypatch.setenv(_extensions.BACKEND_ENV, "torch")
+    monkeypatch.setenv("TORCHSPH_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(_extensions, "_cache", {})  # nothing loaded earlier in this process counts
+    monkeypatch.setattr(_extensions, "_origin", {})
+    calls = []
+    for name in ("load_cpu", "load_cuda", "prebuilt", "import_prebuilt", "cached_library"):
+        monkeypatch.setattr(build, name, lambda *a, _n=name, **k: calls.append(_n))
+    cpu = torch.device("cpu")
+    assert _extensions.backend_for(cpu) == "torch" and _extensions.resolve_backend("compiled", cpu) == "torch"
+    assert _extensions.extension_for(cpu) is None and _extensions.cpu_extension("avx2") is None
+    from torchsph.spatial.search import find_neighbors
+
+    x = torch.rand(40, 2)
+    find_neighbors(x, x, 0.3, 64, 512, backend="compiled")
+    sc = torchsph.dam_break(dim=2, particles=(4, 4), spacing=0.05, tank=(0.4, 0.4))
+    sc.simulator().run(sc.state, 2)
+    assert calls == []
+    assert _extensions.extension_origin(build.cpu_kind(_extensions.cpu_isa())) is None
+    assert not (tmp_path / "cache").exists()
 
 
 def test_cpu_isa_env_var_is_validated(monkeypatch):

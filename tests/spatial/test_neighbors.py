@@ -20,16 +20,32 @@ def table_lists(table):
 BACKENDS = ["torch", "compiled"]
 
 
-def _require_compiled():
-    """Skip unless the compiled kernel of this machine builds (the custom ops run only it)."""
-    from torchsph.ops.backends import backend_for
+def _require_compiled(device="cpu"):
+    """The compiled kernel must be what runs for ``backend="compiled"``.
 
-    if backend_for(torch.device("cpu")) != "compiled":
-        pytest.skip("compiled neighbour kernel not available")
+    Skipped, with the reason, only where ``TORCHSPH_NEIGHBOR_BACKEND=torch`` forces pure torch
+    (CI's second pass: a "compiled" request runs torch there, so the parameter would compare torch
+    with torch). Anywhere else a kernel that does not build or load fails the test: it never
+    falls back to torch unnoticed.
+    """
+    from torchsph.ops import backends
+
+    if backends.requested_backend() == "torch":
+        pytest.skip("TORCHSPH_NEIGHBOR_BACKEND=torch: the compiled backend is tested in CI's first pass")
+    device = torch.device(device)
+    assert backends.resolve_backend("compiled", device) == "compiled"
+    ext = backends.extension_for(device)
+    kind = "cuda" if device.type == "cuda" else backends.build.cpu_kind(backends.cpu_isa())
+    assert ext is not None, f"the compiled neighbour kernel is unavailable: {backends.extension_origin(kind)}"
 
 
 @pytest.fixture(params=BACKENDS)
-def backend(request, monkeypatch):
+def backend(request):
+    if request.param == "compiled":
+        device = request.getfixturevalue("device") if "device" in request.fixturenames else "cpu"
+        if device == "cuda" and not torch.cuda.is_available():
+            pytest.skip("no CUDA device")
+        _require_compiled(device)
     return request.param
 
 
@@ -183,6 +199,7 @@ def test_backends_agree_on_a_dam_break_block(dim):
 
     x = torchsph.dam_break(dim=dim, particles=(12,) * dim, spacing=0.05).state.positions
     x = x + 0.01 * torch.randn(x.shape, generator=torch.Generator().manual_seed(0))
+    _require_compiled()
     a = find_neighbors(x, x, 0.1, 64, 1024, backend="torch")
     b = find_neighbors(x, x, 0.1, 64, 1024, backend="compiled")
     assert torch.equal(a.index, b.index) and torch.equal(a.count, b.count)
@@ -414,12 +431,7 @@ def test_nonfinite_points_on_a_periodic_axis_overflow(device, backend):
     assert not bool(t.overflow)
 
 
-@pytest.mark.parametrize("backend", ["torch", "compiled"])
 def test_all_inactive_points_give_an_empty_table_without_overflow(backend):
-    from torchsph.spatial.search import available_backends
-
-    if backend not in available_backends():
-        pytest.skip(f"{backend} backend not available")
     x = torch.rand(10, 3)
     off = torch.zeros(10, dtype=torch.bool)
     t = find_neighbors(x, x, 0.3, 8, 64, backend=backend, query_active=off, source_active=off)
@@ -427,3 +439,32 @@ def test_all_inactive_points_give_an_empty_table_without_overflow(backend):
     table = SortedCellTable.build(x, 0.3, source_active=off)
     t = query_cell_table(table, x, 8, 64, backend=backend)
     assert not bool(t.overflow) and int(t.count.sum()) == 0
+
+
+def test_a_compiled_request_without_the_kernel_fails_and_never_falls_back(monkeypatch):
+    """``backend="compiled"`` where the kernel is unavailable raises (the search, the prebuilt-table
+    query and the fused pair sums' entry); ``TORCHSPH_NEIGHBOR_BACKEND=compiled`` raises at the
+    failed build itself. Only ``"auto"`` falls back to torch."""
+    from torchsph.ops import backends
+
+    monkeypatch.setenv(backends.BACKEND_ENV, "auto")
+    kind = backends.build.cpu_kind(backends.cpu_isa())
+    monkeypatch.setattr(backends, "_cache", {kind: None})  # as after a failed build in auto mode
+    x = torch.rand(30, 3)
+    with pytest.raises(RuntimeError, match="compiled neighbour kernel is not available"):
+        find_neighbors(x, x, 0.3, 32, 512, backend="compiled")
+    with pytest.raises(RuntimeError, match="compiled neighbour kernel is not available"):
+        query_cell_table(SortedCellTable.build(x, 0.3), x, 32, 512, backend="compiled")
+    auto = find_neighbors(x, x, 0.3, 32, 512, backend="auto")
+    assert table_lists(auto) == neighbors_brute_force(x, x, 0.3)
+
+    monkeypatch.setenv(backends.BACKEND_ENV, "compiled")
+    monkeypatch.setattr(backends, "_cache", {})
+
+    def broken(*args, **kwargs):
+        raise OSError("no compiler")
+
+    monkeypatch.setattr(backends.build, "prebuilt", lambda kind: (None, None))
+    monkeypatch.setattr(backends.build, "load_cpu", broken)
+    with pytest.raises(RuntimeError, match="could not be built: no compiler"):
+        find_neighbors(x, x, 0.3, 32, 512)

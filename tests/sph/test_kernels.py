@@ -49,12 +49,28 @@ def test_viscosity_laplacian_matches_laplacian_of_kernel_3d():
     assert torch.allclose(K.viscosity_laplacian(r, H, 3), lap_fd, rtol=1e-5)
 
 
+def _on_axis(r, dim):
+    """Displacements ``(n, dim)`` of length ``r`` along the first axis."""
+    x = torch.zeros(len(r), dim, dtype=torch.float64)
+    x[:, 0] = r
+    return x
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_spiky_gradient_first_moment(dim):
-    # -int x_a dW/dx_b dV = delta_ab; by symmetry it is -int r dW/dr dV / dim for a = b.
-    c = K.spiky_constant(H, dim)
-    val = radial_integral(lambda r: -r * (-3 * c * (H - r) ** 2), H, dim) / dim
-    assert val == pytest.approx(1.0, rel=1e-6)
+    # -int x_a dW/dx_b dV = delta_ab: by symmetry -int r dW/dr dV / dim for a = b, with dW/dr
+    # read from the library's spiky_gradient along an axis (x / r = e_0 there).
+    def minus_r_dw_dr(r):
+        return -r * K.spiky_gradient(_on_axis(r, dim), H, dim)[:, 0]
+
+    assert radial_integral(minus_r_dw_dr, H, dim) / dim == pytest.approx(1.0, rel=1e-6)
+    # The off-diagonal moment -int x_0 dW/dx_1 dV vanishes: dW/dx_1 is zero on the x_0 axis
+    # and odd in x_1 elsewhere; checked on a ring at 45 degrees.
+    r = torch.linspace(0.01, 0.99, 50, dtype=torch.float64) * H
+    diag = torch.zeros(50, dim, dtype=torch.float64)
+    diag[:, 0] = diag[:, 1] = r / math.sqrt(2)
+    g = K.spiky_gradient(diag, H, dim)
+    assert torch.allclose(g[:, 0], g[:, 1], rtol=1e-12) and (g[:, 0] < 0).all()  # points back toward j
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -72,10 +88,28 @@ def test_spiky_gradient_matches_finite_differences(dim):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
-def test_poly6_gradient_matches_finite_differences(dim):
+def test_poly6_gradient_matches_the_analytic_gradient_and_finite_differences(dim):
+    """The gradient of the library's poly6 (through autograd, as the solver's torch path takes
+    it) against the closed form ``grad W = -6 C (h^2 - r^2)^2 x`` with C written out here
+    (4 / (pi h^8) in 2D, 315 / (64 pi h^9) in 3D), and against central differences of the
+    library's values; points beyond the support have zero gradient."""
     torch.manual_seed(1)
-    x = ((torch.rand(10, dim, dtype=torch.float64) - 0.5) * H).requires_grad_()
-    torch.autograd.gradcheck(lambda y: K.poly6((y * y).sum(-1), H, dim), (x,))
+    x = (torch.rand(40, dim, dtype=torch.float64) - 0.5) * 2.4 * H / math.sqrt(dim)
+    x.requires_grad_()
+    (grad,) = torch.autograd.grad(K.poly6((x * x).sum(-1), H, dim).sum(), x)
+    x = x.detach()
+    r2 = (x * x).sum(-1)
+    inside = r2 < H * H
+    assert 5 < int(inside.sum()) < 40  # both sides of the support edge
+    c = 4.0 / (math.pi * H**8) if dim == 2 else 315.0 / (64.0 * math.pi * H**9)
+    exact = torch.where(inside, -6.0 * c * (H * H - r2) ** 2, torch.zeros_like(r2))[:, None] * x
+    assert torch.allclose(grad, exact, rtol=1e-10, atol=1e-12 * float(exact.abs().max()))
+    eps = 1e-6 * H
+    for a in range(dim):
+        e = torch.zeros(dim, dtype=torch.float64)
+        e[a] = eps
+        fd = (K.poly6(((x + e) ** 2).sum(-1), H, dim) - K.poly6(((x - e) ** 2).sum(-1), H, dim)) / (2 * eps)
+        assert torch.allclose(fd, exact[:, a], rtol=1e-5, atol=1e-7 * float(exact.abs().max()))
 
 
 def test_safe_gradients_at_zero_distance():
