@@ -24,8 +24,14 @@ def _restore_thread_count():
 
 
 def pytest_terminal_summary(terminalreporter):
-    """Say how many CUDA tests this run skipped (they run only on a GPU: benchmarks/gpu.sh)."""
+    """Say how many CUDA tests this run skipped (they run only on a GPU: benchmarks/gpu.sh), and name
+    each test skipped as UNTESTED (a path this run does not check at all, e.g. torch-scatter)."""
     skipped = terminalreporter.stats.get("skipped", [])
     cuda = [r for r in skipped if "cuda" in getattr(r, "keywords", {})]
     if cuda:
-        terminalreporter.write_line(f"CUDA tests skipped (no CUDA device): {len(cuda)}; bash benchmarks/gpu.sh runs them on a GPU machine")
+        terminalreporter.write_line(
+            f"CUDA tests skipped (no CUDA device): {len(cuda)}; bash benchmarks/gpu.sh runs them on a GPU machine"
+        )
+    untested = [r for r in skipped if "UNTESTED" in str(getattr(r, "longrepr", ""))]
+    for r in untested:
+        terminalreporter.write_line(f"UNTESTED in this run: {r.nodeid}: {r.longrepr[2].removeprefix('Skipped: ')}")

@@ -90,7 +90,10 @@ def test_p2g_ignores_inactive_particles_and_separates_scenes():
     assert int((wsum > 0).sum()) == 2
 
 
-@pytest.mark.skipif(not torch_scatter_available(), reason="torch-scatter is not installed")
+@pytest.mark.skipif(
+    not torch_scatter_available(),
+    reason="torch-scatter is not installed: the torch_scatter P2G path is UNTESTED in this run (README)",
+)
 def test_torch_scatter_and_native_agree():
     g = multilevel_grids((0.0,) * 3, (1.0,) * 3, 0.1, 1, 2)[0]
     x, v = torch.rand(3000, 3), torch.randn(3000, 3)
@@ -252,13 +255,35 @@ def test_periodic_taylor_green_particles_give_grid_vorticity_at_the_seam():
 
 
 def test_vorticity_runs_in_a_periodic_simulation():
+    """Taylor-Green (24 x 24, float64, 4 steps) with two periodic levels: the method's particle
+    vorticity follows the analytic pattern 2 k U cos kx cos ky (measured correlation 0.67 and
+    projection 0.23: only the confined cells carry it), and confinement adds energy (217.67
+    against 217.25 J/m without; eps = 0 gives the plain run exactly)."""
     from torchsph.scene.builtin import taylor_green
 
-    sc = taylor_green(particles=24, vorticity=VorticityConfig(levels=2))
-    sim = sc.simulator()
+    def run(**kw):
+        sc = taylor_green(particles=24, dtype=torch.float64, **kw)
+        sim = sc.simulator()
+        return sim, sim.run(sc.state, 4)
+
+    sim, state = run(vorticity=VorticityConfig(levels=2))
     assert all(g.periodic == (True, True) for g in sim.vorticity.grids)
-    state = sim.run(sc.state, 4)
     assert torch.isfinite(state.velocities).all() and torch.isfinite(particle_vorticity(state)).all()
+    x, k = state.positions, 2 * math.pi
+    exact = 2 * k * torch.cos(k * x[:, 0]) * torch.cos(k * x[:, 1])
+    w = particle_vorticity(state)
+    assert torch.equal(w[:, :2], torch.zeros_like(w[:, :2]))  # 2D: out of plane only
+    corr = float(torch.corrcoef(torch.stack([w[:, 2], exact]))[0, 1])
+    projection = float((w[:, 2] * exact).sum() / (exact * exact).sum())
+    assert corr > 0.5 and 0.1 < projection < 1.1, (corr, projection)
+    _, plain = run()
+    _, zero = run(vorticity=VorticityConfig(levels=2, eps=0.0))
+    assert torch.equal(zero.positions, plain.positions)
+
+    def energy(st):
+        return float(0.5 * (st.masses * (st.velocities**2).sum(1)).sum())
+
+    assert 1.0005 * energy(plain) < energy(state) < 1.01 * energy(plain)
     with pytest.raises(ValueError, match="VorticityConfig.box must be None in a periodic simulation"):
         taylor_green(particles=24, vorticity=VorticityConfig(box=((0.0, 0.0), (1.0, 1.0)))).simulator()
 
@@ -574,12 +599,27 @@ def test_batched_scenes_with_vorticity_match_single_runs():
 
 
 def test_vorticity_changes_the_flow_and_eps_zero_does_not():
+    """Confinement feeds the vortices: after 30 steps of the 8 x 10 block (k_deform 0: every
+    occupied cell confined) the kinetic energy is 19.26 J/m against 18.31 without (+5 %) and the
+    enstrophy 0.0546 against 0.0147 (3.7 x). A confinement of the wrong sign or strength fails
+    the bounds (+2 % energy, 2 x enstrophy); eps = 0 is the plain solver bit for bit."""
     plain = dam_break(dim=2, particles=(8, 10), spacing=0.05, tank=(1.0, 0.8), dtype=torch.float64)
-    ref = plain.simulator().run(plain.state, 30)
+    sim = plain.simulator()
+    ref = sim.run(plain.state, 30)
     off = _run_with(VorticityConfig(eps=0.0))
     on = _run_with(VorticityConfig(k_deform=0.0))
     assert torch.allclose(off.positions, ref.positions, atol=1e-12)
-    assert (on.positions - ref.positions).abs().max() > 1e-6
+    (e_ref, w_ref), (e_on, w_on) = (_energy_and_enstrophy(sim, st) for st in (ref, on))
+    assert e_on > 1.02 * e_ref, (e_on, e_ref)
+    assert w_on > 2.0 * w_ref, (w_on, w_ref)
+
+
+def _energy_and_enstrophy(sim, state):
+    """Kinetic energy (J/m) and SPH enstrophy (the diagnostic) of ``state``, one step measured alike."""
+    from torchsph.vorticity import enstrophy
+
+    ke = float(0.5 * (state.masses * (state.velocities**2).sum(1)).sum())
+    return ke, float(enstrophy(sim.step_context(state.replace(vorticity=None))))
 
 
 def _run_with(vort):
@@ -587,17 +627,29 @@ def _run_with(vort):
     return sc.simulator().run(sc.state, 30)
 
 
-def test_cli_vorticity_flags(tmp_path):
+def test_cli_vorticity_flags(tmp_path, capsys):
+    import json
+
     from torchsph.cli import main
 
     out = tmp_path / "run"
     rc = main(
         ["simulate", "dam_break", "--dim", "2", "--particles", "6x8", "--steps", "10", "--frame-every", "5"]
         + ["--out", str(out), "--vorticity", "multilevel", "--vorticity-levels", "2", "--vorticity-eps", "0.5,0.1"]
-        + ["--quiet"]
+        + ["--quiet", "--render-every", "0", "--no-tensorboard"]
     )
     assert rc == 0
-    assert main(["simulate", "dam_break", "--out", str(out), "--k-deform", "0.1"]) == 2  # needs --vorticity multilevel
+    summary = json.loads((out / "summary.json").read_text())
+    v = summary["config"]["vorticity"]
+    assert (v["levels"], v["eps"], v["ratio"], v["form"]) == (2, [0.5, 0.1], 2, "paper")  # the rest: defaults
+    plain = tmp_path / "plain"
+    assert main(["simulate", "dam_break", "--dim", "2", "--particles", "6x8", "--steps", "2", "--frame-every", "2",
+                 "--out", str(plain), "--quiet", "--render-every", "0", "--no-tensorboard"]) == 0  # fmt: skip
+    assert json.loads((plain / "summary.json").read_text())["config"]["vorticity"] is None
+    capsys.readouterr()
+    bad = ["simulate", "dam_break", "--out", str(tmp_path / "x"), "--vorticity", "none", "--k-deform", "0.1"]
+    assert main(bad) == 2
+    assert "vorticity options ['k_deform'] need --vorticity multilevel" in capsys.readouterr().err
 
 
 def _rotating_block_context(dim, omega):
@@ -651,12 +703,49 @@ def test_corrected_sph_gradient_falls_back_where_the_moment_is_singular():
 
 
 def test_enstrophy_diagnostic_is_measured_or_marked_not_measured():
+    """The step's ``enstrophy`` diagnostic equals (1/2) sum V_i w_i^2 with the plain SPH curl
+    w_i = sum_j V_j (grad_i W_ij x (v_j - v_i)) evaluated here by brute force over all pairs
+    (numpy, the spiky gradient written out); ``track_enstrophy=False`` marks it NaN."""
+    import numpy as np
+
     import torchsph
 
-    scene = _small_scene(dim=2)
-    plain = dam_break(dim=2, particles=(12, 16), spacing=0.05, tank=(1.2, 1.2))
-    state = plain.state.replace(velocities=torch.randn_like(plain.state.velocities))
-    _, on = plain.simulator()(state)
+    plain = dam_break(dim=2, particles=(12, 16), spacing=0.05, tank=(1.2, 1.2), dtype=torch.float64)
+    g = torch.Generator().manual_seed(4)
+    state = plain.state.replace(velocities=torch.randn(plain.state.velocities.shape, generator=g, dtype=torch.float64))
+    sim = plain.simulator()
+    _, on = sim(state)
     _, off = torchsph.Simulator(plain.config, plain.boundary, plain.domain, track_enstrophy=False)(state)
-    assert float(on.enstrophy) > 0 and math.isnan(float(off.enstrophy))
-    assert scene.config.vorticity is not None
+    assert math.isnan(float(off.enstrophy))
+    x, v = state.positions.numpy(), state.velocities.numpy()
+    volume = (state.masses / sim.step_context(state).density).numpy()
+    h = plain.config.support_radius
+    d = x[:, None, :] - x[None, :, :]  # x_i - x_j
+    r = np.sqrt((d * d).sum(-1))
+    c = 10.0 / (math.pi * h**5)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where((r > 0) & (r < h), -3.0 * c * (h - r) ** 2 / r, 0.0)
+    grad = scale[..., None] * d  # grad_i W(x_i - x_j)
+    dv = v[None, :, :] - v[:, None, :]  # v_j - v_i
+    w = (volume[None, :] * (grad[..., 0] * dv[..., 1] - grad[..., 1] * dv[..., 0])).sum(1)
+    expected = 0.5 * (volume * w * w).sum()
+    assert expected > 1.0
+    assert float(on.enstrophy) == pytest.approx(expected, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_multilevel_vorticity_gives_more_enstrophy_than_without():
+    """The method's purpose, measured: the 2D dam break (16 x 20 block, spacing 5 cm, 2 x 1.5 m
+    tank, float64), 200 steps (0.4 s) with and without multi-level vorticity (the paper's
+    defaults). Measured: the enstrophy summed over the steps is 1.086 x the plain run's (+8.6 %;
+    per step the ratio stays between 0.93 and 1.19). Bound: 1.04 x, half the measured gain;
+    the runs take about 12 s each on one thread."""
+    def total_enstrophy(vorticity):
+        kw = {} if vorticity is None else {"vorticity": vorticity}
+        sc = dam_break(dim=2, particles=(16, 20), spacing=0.05, tank=(2.0, 1.5), dtype=torch.float64, **kw)
+        values = []
+        sc.simulator().run(sc.state, 200, check_every=50, callback=lambda s, st, d: values.append(d["enstrophy"]))
+        return float(torch.cat(values).sum())
+
+    plain, multilevel = total_enstrophy(None), total_enstrophy(VorticityConfig())
+    assert multilevel > 1.04 * plain, (multilevel, plain, multilevel / plain)
