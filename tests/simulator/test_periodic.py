@@ -34,23 +34,25 @@ def test_simulator_rejects_periodic_without_or_with_too_small_domain():
 def test_taylor_green_energy_decay_and_particles_stay_in_the_box():
     """2D Taylor–Green vortex, 40 x 40 particles in [0, 1)^2, U = 1 m/s, nu = 0.01 m^2/s.
 
-    Analytic: E(t) = E(0) exp(-4 nu k^2 t), k = 2 pi (m^-1). Measured over the first 10
-    steps (t = 0.02 s, E/E0 = 0.964 vs 0.969 analytic): |E / E_analytic - 1| = 0.5 %;
-    tolerance 2 %. (The 0.1 s run is checked in the next test.)
+    Analytic: amplitude exp(-2 nu k^2 t), energy exp(-4 nu k^2 t), k = 2 pi (m^-1). Measured
+    over the first 25 steps (t = 0.05 s, analytic amplitude 0.961): mode amplitude / analytic
+    1.0012, E / E_analytic 1.0051. The same run with the viscosity 20 % low gives amplitude
+    1.0083 (E 1.0196), 20 % high 0.9940 (E 0.9908). Tolerance 0.5 % on the amplitude: a
+    viscosity error of about -15 % or +20 % fails it (the old energy-only test, 2 % at
+    t = 0.02 s, needed +-63 %). (The 0.1 s run is checked in the next test.)
     """
     scene = make_scene("taylor_green", particles=40)
     sim = scene.simulator()
     state, e0 = scene.state, kinetic_energy(scene.state)
     seam = 0
-    for _ in range(10):
+    for _ in range(25):
         new, diag = sim(state)
         seam += int(((new.positions - state.positions).abs() > 0.5).any(1).sum())  # wrapped across
         state = new
         assert not bool(diag.neighbor_overflow) and int(diag.particles_outside) == 0
-    t = 10 * scene.config.dt
-    nu, k = scene.config.viscosity, 2 * math.pi
-    ratio = kinetic_energy(state) / (e0 * math.exp(-4 * nu * k * k * t))
-    assert abs(ratio - 1) < 0.02, ratio
+    ratio, amplitude = taylor_green_errors(scene, state, e0)
+    assert abs(amplitude - 1) < 0.005, amplitude
+    assert abs(ratio - 1) < 0.012, ratio
     assert kinetic_energy(state) < e0
     x = state.positions
     assert bool(((x >= 0) & (x < 1)).all())

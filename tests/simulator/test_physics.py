@@ -10,33 +10,66 @@ import torchsph
 from torchsph.scene.builtin import hydrostatic_column
 
 
-def test_hydrostatic_column_pressure_and_density():
-    """A 2D column settles: mean density error < 1 %, pressure within 5 % of rho g depth.
-
-    Tolerance mode (eta = 0.2 %): the fixed 3-iteration mode restarts p from zero each
-    step and does not converge a deep column's pressure (see README, "Accuracy").
-    Viscosity 0.05 m^2/s damps the start-up sloshing faster (hydrostatics do not depend
-    on it); pressures are averaged over 50 steps. Depths from 0.2 m (3 support radii
-    below the surface) to 0.5 m (0.1 m above the floor).
-    """
+def _settled_column():
+    """The 2D column of the hydrostatic tests after 300 steps, with 50 more steps measured:
+    ``(scene, per-step density errors, per-step iterations, {depth: mean p / (rho0 g depth)})``."""
     spacing, nx, ny = 0.025, 12, 24
     sc = hydrostatic_column(dim=2, particles=(nx, ny), spacing=spacing, pressure_tolerance=0.002, viscosity=0.05)
     sim = sc.simulator()
     state = sim.run(sc.state, 300, check_every=50)
     height = ny * spacing
-    ratios = {}
-    errors = []
+    ratios, errors, iterations = {}, [], []
     for _ in range(50):
         new, diag = sim(state)
         errors.append(float(diag.density_error_mean))
+        iterations.append(int(diag.pressure_iterations))
         depth = height - state.positions[:, 1]
-        for d0 in (0.2, 0.3, 0.4, 0.5):
+        for d0 in (0.2, 0.3, 0.4, 0.5, 0.55, 0.5875):
             sel = (depth - d0).abs() < spacing
             ratios.setdefault(d0, []).append(float(diag.pressure[sel].mean()) / (1000.0 * 9.81 * d0))
         state = new
-    assert np.mean(errors) < 0.01
-    for d0, r in ratios.items():
-        assert abs(np.mean(r) - 1.0) < 0.05, (d0, np.mean(r))
+    return sc, errors, iterations, {d0: float(np.mean(r)) for d0, r in ratios.items()}
+
+
+_COLUMN = {}
+
+
+def settled_column():
+    if not _COLUMN:
+        _COLUMN["result"] = _settled_column()
+    return _COLUMN["result"]
+
+
+def test_hydrostatic_column_pressure_and_density():
+    """A 2D column (12 x 24 particles, 0.6 m) settles: every step's mean density error is below
+    the solver's own tolerance (eta = 0.2 %; measured mean 0.17 %, max 0.19996 %, at most 33 of
+    the 50 allowed iterations), and the pressure is within 5 % of rho g depth from 3 support
+    radii below the surface down to the floor region: measured p / (rho g d) = 0.971, 1.018,
+    1.033, 1.038 at d = 0.2 ... 0.5 m and 0.984 at 0.55 m (0.05 m, under one support radius,
+    above the floor). The bottom row is the next test.
+
+    Tolerance mode: the fixed 3-iteration mode restarts p from zero each step and does not
+    converge a deep column's pressure (see README, "Accuracy"). Viscosity 0.05 m^2/s damps the
+    start-up sloshing faster (hydrostatics do not depend on it); pressures are averaged over
+    50 steps.
+    """
+    sc, errors, iterations, ratios = settled_column()
+    tolerance = sc.config.pressure_tolerance
+    assert tolerance == 0.002
+    assert max(errors) < tolerance, max(errors)  # converged every step ...
+    assert max(iterations) < sc.config.max_pressure_iterations  # ... and not by giving up
+    for d0 in (0.2, 0.3, 0.4, 0.5, 0.55):
+        assert abs(ratios[d0] - 1.0) < 0.05, (d0, ratios[d0])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured: the bottom row against the Akinci floor carries 1.56 x rho g H (the rows "
+    "0.05 m up are within 2 %); a wall-pressure artefact of the boundary handling, not fixed here",
+)
+def test_hydrostatic_pressure_of_the_bottom_row():
+    *_, ratios = settled_column()
+    assert abs(ratios[0.5875] - 1.0) < 0.1, ratios[0.5875]
 
 
 # Martin & Moyce (1952), Phil. Trans. R. Soc. Lond. A 244:312-324, Fig. 3, column of
@@ -45,30 +78,46 @@ def test_hydrostatic_column_pressure_and_density():
 MARTIN_MOYCE_N2_2 = [(0.832, 1.217), (1.219, 1.474), (1.997, 2.292), (2.547, 2.995), (3.345, 4.134)]
 
 
-@pytest.mark.slow
-def test_dam_break_surge_front_follows_martin_moyce():
-    """2D collapse of a 0.2 x 0.4 m column against the experimental surge front.
+# Measured with this code (dt 2 ms): the relative error of the front displacement Z - 1 against
+# the experiment's at the five data points T = 0.83, 1.22, 2.00, 2.55, 3.35:
+#   a = 0.1 m, dx = a/10: +45 %, +29 %, +8.5 %, +4.6 %, +2.2 %
+#   a = 0.1 m, dx = a/20: +37 %, +27 %, +10 %,  +5.9 %, +2.7 %
+#   a = 0.2 m, dx = a/10: +57 %, +37 %, +15 %,  +12 %,  +9.2 %
+#   a = 0.2 m, dx = a/20: +58 %, +40 %, +18 %,  +13 %,  +9.4 %   (dx = a/40: +42 %, +34 %, +18 %, +13 %, +9.4 %)
+# The simulated front leads everywhere (instantaneous release; the experiment's barrier took
+# time to lift), most at the start. Tolerances: from T = 2 on, -5 % to +25 % (7 points of
+# margin either side of the measured range); before, -5 % to +75 %. A gravity 20 % low fails
+# them (tried), as does any front that lags the experiment. Issue 15 owns closing the gap:
+# tighten these bands when it does; do not loosen them without a measurement.
+MARTIN_MOYCE_BANDS = [(0.0, 1.5, -0.05, 0.75), (1.5, 4.0, -0.05, 0.25)]  # T from, T to, low, high
 
-    Tolerance 15 % of Z: the experiment's barrier took a finite time to lift, so its
-    early front lags every instantaneous-release simulation (SPH and MPS comparisons,
-    e.g. Koshizuka & Oka 1996, show 5-15 % early leads); our front leads by about 10 %
-    early and converges to the data by T = 3.3.
+
+@pytest.mark.slow
+@pytest.mark.parametrize("a,n", [(0.1, 10), (0.1, 20), (0.2, 10), (0.2, 20)])
+def test_dam_break_surge_front_follows_martin_moyce(a, n):
+    """2D collapse of an a x 2a column (a = 0.1 and 0.2 m) at dx = a/10 and a/20 against the
+    experimental surge front, with the tolerance on the front's displacement Z - 1 (Z starts
+    at 1: a tolerance on Z itself accepted anything from -84 % to +84 % of the early displacement).
     """
-    a, s = 0.2, 0.01
-    n = round(a / s)
+    s = a / n
     sc = torchsph.dam_break(dim=2, particles=(n, 2 * n), spacing=s, tank=(6 * a, 3 * a))
     sim = sc.simulator()
+    scale = math.sqrt(2 * 9.81 / a)
     times, fronts = [], []
 
     def record(step, st, diag):
-        times.append(step * sc.config.dt * math.sqrt(2 * 9.81 / a))
+        times.append(step * sc.config.dt * scale)
         fronts.append((float(st.positions[:, 0].max()) + s / 2) / a)
 
-    state = sim.run(sc.state, 160, check_every=5, callback=record)
-    assert state.num_particles == sc.state.num_particles
+    state = sim.run(sc.state, math.ceil(3.4 / scale / sc.config.dt), check_every=5, callback=record)
+    assert state.num_particles == sc.state.num_particles and times[-1] > MARTIN_MOYCE_N2_2[-1][0]
+    errors = []
     for t_exp, z_exp in MARTIN_MOYCE_N2_2:
         z = float(np.interp(t_exp, times, fronts))
-        assert abs(z - z_exp) <= 0.15 * z_exp, (t_exp, z, z_exp)
+        errors.append((z - 1) / (z_exp - 1) - 1)
+    for (t_exp, _), err in zip(MARTIN_MOYCE_N2_2, errors):
+        (low, high), = [(lo, hi) for t0, t1, lo, hi in MARTIN_MOYCE_BANDS if t0 <= t_exp < t1]
+        assert low <= err <= high, (t_exp, [round(e, 3) for e in errors])
 
 
 @pytest.mark.slow
