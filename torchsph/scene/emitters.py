@@ -115,8 +115,10 @@ class NozzleEmitter:
         t = (step - 1) * self.dt  # time of the last hook call
         if t < self.start_time - 1e-12:
             return 0
-        last = min(t, self.end_time - 1e-12)
-        return min(self.max_layers, int(math.floor((last - self.start_time) / self.interval + 1e-9)) + 1)
+        due = int(math.floor((t - self.start_time) / self.interval + 1e-9)) + 1
+        if math.isfinite(self.end_time):  # layers strictly before end_time: t_k < end_time
+            due = min(due, int(math.ceil((self.end_time - self.start_time) / self.interval - 1e-9)))
+        return min(self.max_layers, due)
 
     def emitted(self, step: int) -> int:
         """Particles emitted before step ``step`` runs (counting from step 0)."""
