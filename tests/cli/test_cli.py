@@ -133,3 +133,59 @@ def test_generate_refuses_a_foreign_folder(tmp_path, capsys):
     assert "holds no torchsph dataset generation" in capsys.readouterr().err
     assert (tmp_path / "metadata.json").read_text() == "user data"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metadata.json"]
+
+
+def test_remaining_flags_reach_the_run(tmp_path):
+    """--device, --pressure-tolerance, --surface-every, --tensorboard PATH on simulate; --warmup
+    and --no-stages on bench; and a SPlisHSPlasH .json scene through simulate with flags applied."""
+    import numpy as np
+
+    tb = tmp_path / "tb_elsewhere"
+    rc = main(
+        ["simulate", "dam_break", "--dim", "3", "--particles", "4x4x4", "--steps", "4", "--frame-every", "2",
+         "--out", str(tmp_path / "s"), "--quiet", "--render-every", "0", "--device", "cpu",
+         "--pressure-tolerance", "0.01", "--surface-every", "1", "--surface-resolution", "24",
+         "--tensorboard", str(tb)]
+    )  # fmt: skip
+    assert rc == 0
+    summary = json.loads((tmp_path / "s" / "summary.json").read_text())
+    assert summary["config"]["pressure_tolerance"] == 0.01
+    assert summary["outputs"]["tensorboard"] == str(tb) and list(tb.glob("events.*"))
+    assert not (tmp_path / "s" / "tensorboard").exists()
+    surfaces = sorted(p.name for p in (tmp_path / "s" / "surfaces").iterdir())
+    assert len(surfaces) == 2, surfaces  # one mesh per frame
+    frame = np.load(tmp_path / "s" / "frames" / "frame_000004.npz")
+    assert frame["positions"].shape == (64, 3)
+
+    capsys_out = []
+    import contextlib
+    import io
+
+    for extra in ([], ["--no-stages", "--warmup", "2"]):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["bench", "--dim", "2", "--particles", "4x4", "--steps", "2", "--json", *extra]) == 0
+        capsys_out.append(json.loads(buf.getvalue()))
+    staged, plain = capsys_out
+    assert staged["warmup_steps"] == 3 and set(staged["stage_time_s"]) >= {"neighbors", "pressure"}
+    assert plain["warmup_steps"] == 2 and plain["stage_time_s"] is None and plain["device"] == "cpu"
+
+    scene = {
+        "Configuration": {"particleRadius": 0.025, "timeStepSize": 0.002, "gravitation": [0, -9.81, 0],
+                          "stopAt": 0.008},
+        "Materials": [{"id": "Fluid", "density0": 1000, "viscosity": 0.01}],
+        "FluidBlocks": [{"id": "Fluid", "start": [0.0, 0.0, 0.0], "end": [0.2, 0.2, 0.2]}],
+        "RigidBodies": [{"geometryFile": "../models/UnitBox.obj", "translation": [0.3, 0.3, 0.3],
+                         "scale": [0.6, 0.6, 0.6], "isWall": True, "isDynamic": False}],
+    }  # fmt: skip
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(scene))
+    out = tmp_path / "j"
+    rc = main(["simulate", str(path), "--out", str(out), "--quiet", "--viscosity", "0.03", "--dtype", "float64",
+               "--set", "output.render_every=0", "--no-tensorboard"])  # fmt: skip
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["viscosity"] == 0.03 and summary["config"]["spacing"] == 0.05
+    assert summary["steps"] == 4 and summary["status"] == "ok" and summary["particles"] > 0
+    last = sorted((out / "frames").glob("*.npz"))[-1]
+    assert np.load(last)["positions"].dtype == np.float64
