@@ -75,13 +75,33 @@ def test_bad_cli_value_is_a_clear_error(capsys, tmp_path):
     assert "dt must be finite and > 0" in capsys.readouterr().err
 
 
-def test_info_runs_as_module():
+def test_info_runs_as_module_and_reports_this_installation():
+    """``python -m torchsph info --json`` describes the interpreter it runs in: versions, the
+    thread count, and the backend that would run (forced to torch by the environment here)."""
+    import os
+
+    import torch
+
+    import torchsph
+
+    env = dict(os.environ, TORCHSPH_NEIGHBOR_BACKEND="torch", TORCHSPH_CPU_ISA="baseline")
     out = subprocess.run(
-        [sys.executable, "-m", "torchsph", "info", "--json"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "torchsph", "info", "--json"], capture_output=True, text=True, check=True, env=env
     )
     info = json.loads(out.stdout)
-    assert info["cuda_status"].startswith("unverified") or info["cuda_available"]
-    assert "torch" in info["neighbor_backends"]["available"]
+    assert (info["torchsph"], info["torch"], info["cuda_available"]) == (
+        torchsph.__version__, torch.__version__, torch.cuda.is_available()
+    )  # fmt: skip
+    nb = info["neighbor_backends"]
+    assert (nb["cpu"], nb["forced_by_env"], nb["cpu_isa_forced_by_env"], nb["cpu_instruction_set"]) == (
+        "torch", "torch", "baseline", "baseline"
+    )  # fmt: skip
+    assert nb["cpu_extension"] is None  # forced torch: nothing was built or loaded
+    assert info["devices"][0] == "cpu" and len(info["devices"]) == 1 + torch.cuda.device_count()
+    assert info["threads"] >= 1
+    from torchsph.cli.info import CUDA_VERIFIED
+
+    assert info["cuda_status"].startswith("verified" if CUDA_VERIFIED else "unverified")
 
 
 def test_outputs_never_overwrite_a_foreign_folder_or_an_old_run(tmp_path, capsys):
@@ -116,3 +136,59 @@ def test_generate_refuses_a_foreign_folder(tmp_path, capsys):
     assert "holds no torchsph dataset generation" in capsys.readouterr().err
     assert (tmp_path / "metadata.json").read_text() == "user data"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["metadata.json"]
+
+
+def test_remaining_flags_reach_the_run(tmp_path):
+    """--device, --pressure-tolerance, --surface-every, --tensorboard PATH on simulate; --warmup
+    and --no-stages on bench; and a SPlisHSPlasH .json scene through simulate with flags applied."""
+    import numpy as np
+
+    tb = tmp_path / "tb_elsewhere"
+    rc = main(
+        ["simulate", "dam_break", "--dim", "3", "--particles", "4x4x4", "--steps", "4", "--frame-every", "2",
+         "--out", str(tmp_path / "s"), "--quiet", "--render-every", "0", "--device", "cpu",
+         "--pressure-tolerance", "0.01", "--surface-every", "1", "--surface-resolution", "24",
+         "--tensorboard", str(tb)]
+    )  # fmt: skip
+    assert rc == 0
+    summary = json.loads((tmp_path / "s" / "summary.json").read_text())
+    assert summary["config"]["pressure_tolerance"] == 0.01
+    assert summary["outputs"]["tensorboard"] == str(tb) and list(tb.glob("events.*"))
+    assert not (tmp_path / "s" / "tensorboard").exists()
+    surfaces = sorted(p.name for p in (tmp_path / "s" / "surfaces").iterdir())
+    assert len(surfaces) == 2, surfaces  # one mesh per frame
+    frame = np.load(tmp_path / "s" / "frames" / "frame_000004.npz")
+    assert frame["positions"].shape == (64, 3)
+
+    capsys_out = []
+    import contextlib
+    import io
+
+    for extra in ([], ["--no-stages", "--warmup", "2"]):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["bench", "--dim", "2", "--particles", "4x4", "--steps", "2", "--json", *extra]) == 0
+        capsys_out.append(json.loads(buf.getvalue()))
+    staged, plain = capsys_out
+    assert staged["warmup_steps"] == 3 and set(staged["stage_time_s"]) >= {"neighbors", "pressure"}
+    assert plain["warmup_steps"] == 2 and plain["stage_time_s"] is None and plain["device"] == "cpu"
+
+    scene = {
+        "Configuration": {"particleRadius": 0.025, "timeStepSize": 0.002, "gravitation": [0, -9.81, 0],
+                          "stopAt": 0.008},
+        "Materials": [{"id": "Fluid", "density0": 1000, "viscosity": 0.01}],
+        "FluidBlocks": [{"id": "Fluid", "start": [0.0, 0.0, 0.0], "end": [0.2, 0.2, 0.2]}],
+        "RigidBodies": [{"geometryFile": "../models/UnitBox.obj", "translation": [0.3, 0.3, 0.3],
+                         "scale": [0.6, 0.6, 0.6], "isWall": True, "isDynamic": False}],
+    }  # fmt: skip
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(scene))
+    out = tmp_path / "j"
+    rc = main(["simulate", str(path), "--out", str(out), "--quiet", "--viscosity", "0.03", "--dtype", "float64",
+               "--set", "output.render_every=0", "--no-tensorboard"])  # fmt: skip
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["viscosity"] == 0.03 and summary["config"]["spacing"] == 0.05
+    assert summary["steps"] == 4 and summary["status"] == "ok" and summary["particles"] > 0
+    last = sorted((out / "frames").glob("*.npz"))[-1]
+    assert np.load(last)["positions"].dtype == np.float64
