@@ -156,7 +156,7 @@ def test_remaining_flags_reach_the_run(tmp_path):
     assert summary["outputs"]["tensorboard"] == str(tb) and list(tb.glob("events.*"))
     assert not (tmp_path / "s" / "tensorboard").exists()
     surfaces = sorted(p.name for p in (tmp_path / "s" / "surfaces").iterdir())
-    assert len(surfaces) == 2, surfaces  # one mesh per frame
+    assert surfaces == ["surface_000000.ply", "surface_000002.ply", "surface_000004.ply"]  # frame 0 and every frame
     frame = np.load(tmp_path / "s" / "frames" / "frame_000004.npz")
     assert frame["positions"].shape == (64, 3)
 
