@@ -48,3 +48,12 @@ def check_positive(name: str, value, allow_zero: bool = False) -> float:
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
     return v
+
+
+class UnsafeOutput(ValueError):
+    """A write under an output folder would leave it through a symbolic link (or the path is not
+    writable as asked); the message names the path and the link."""
+
+
+class Interrupted(Exception):
+    """A command was stopped by Ctrl-C; the message says what was written and how to resume."""

@@ -8,6 +8,7 @@ import sys
 
 import torch
 
+from ..errors import Interrupted
 from . import bench, build_ext, generate, info, simulate, train
 
 COMMANDS = (simulate, bench, generate, train, info, build_ext)
@@ -21,8 +22,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit codes: 0 done; 2 bad input or a file the command cannot read or write (one line
+#: ``error: ...`` naming the key, flag or path); 3 a degraded run under ``--strict``;
+#: 130 stopped by Ctrl-C (one line saying what was written and how to resume).
+EXIT_BAD_INPUT, EXIT_INTERRUPTED = 2, 130
+
+
 def main(argv=None) -> int:
-    """Run one command; returns its exit code (2 with a one-line error for bad input).
+    """Run one command; returns its exit code (:data:`EXIT_BAD_INPUT` with a one-line error for bad
+    input or an unusable file, :data:`EXIT_INTERRUPTED` after Ctrl-C).
 
     Called in-process (tests, notebooks), it leaves torch's thread count as it found it.
     """
@@ -32,7 +40,17 @@ def main(argv=None) -> int:
         return args.fn(args)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except OSError as exc:  # a folder that cannot be created, a read-only path, a full disk, ...
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Interrupted as exc:
+        print(f"interrupted: {exc}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        print(f"interrupted: torchsph {args.command} stopped before writing anything", file=sys.stderr)
+        return EXIT_INTERRUPTED
     finally:
         if torch.get_num_threads() != threads:
             torch.set_num_threads(threads)

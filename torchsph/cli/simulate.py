@@ -7,7 +7,9 @@ import json
 import sys
 from pathlib import Path
 
-from ..data.io import write_bytes_atomic
+from ..data.io import output_root, write_bytes_atomic
+from ..errors import UnsafeOutput
+from ..io.atomic import links_leaving
 from ..scene.builtin import SCENES
 from .common import DTYPES, add_scene_args, apply_overrides, build_scene, json_default, setup
 
@@ -63,6 +65,13 @@ def check_out_folder(out: Path, resume: bool) -> None:
     if resume:
         if not (out / "checkpoint.pt").is_file():
             raise ValueError(f"--resume: no checkpoint at {out / 'checkpoint.pt'} (run without --resume first)")
+        leaving = links_leaving(out)
+        if leaving:
+            link, target = leaving[0]
+            raise UnsafeOutput(
+                f"--out {out} holds {len(leaving)} symbolic link(s) leading out of it, e.g. {link} -> {target}: "
+                "a resumed run would write through them; remove them first"
+            )
         return
     found = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
     if "checkpoint.pt" in found or "summary.json" in found:
@@ -75,9 +84,6 @@ def check_out_folder(out: Path, resume: bool) -> None:
 
 
 def cmd_simulate(args) -> int:
-    from ..io.recording import FrameRecorder
-    from ..run import RunRecord, load_run_checkpoint, run
-
     setup(args)
     scene, defaults, tensorboard_default = _simulate_scene(args)
     for name, value in defaults.items():
@@ -88,16 +94,36 @@ def cmd_simulate(args) -> int:
             raise ValueError(f"--{name.replace('_', '-')} must be >= {1 if name == 'frame_every' else 0}")
     out = Path(args.out)
     check_out_folder(out, args.resume)
+    with output_root(out):  # every write below: atomic, never through a link out of --out
+        return _simulate(args, scene, tensorboard_default, out)
+
+
+def _simulate(args, scene, tensorboard_default: bool, out: Path) -> int:
+    from ..io.recording import FrameRecorder
+    from ..run import RunRecord, load_run_checkpoint, run
+    from ..run.settings import run_settings, settings_differences
+
     sim = scene.simulator()
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     ckpt_path = out / "checkpoint.pt"
     state, record = scene.state, RunRecord()
+    settings_now = run_settings(scene)
     if args.resume:
         state, record, extra = load_run_checkpoint(ckpt_path, sim, device=args.device)
         if extra.get("scene") != scene.name or state.num_particles != scene.state.num_particles:
             raise ValueError(
                 f"--resume: {ckpt_path} holds scene {extra.get('scene')!r} with {state.num_particles} particles, "
                 f"but the command builds {scene.name!r} with {scene.state.num_particles}"
+            )
+        differ = settings_differences(extra.get("settings", settings_now), settings_now)
+        if differ:
+            raise ValueError(
+                f"--resume: {ckpt_path} was written with other settings than this command's "
+                f"(checkpoint -> now): {'; '.join(differ)}. Resume with the run's settings, or run without "
+                "--resume into a new --out folder"
             )
     start = state.step
     options = _recorder_options(args, out, tensorboard_default)
@@ -114,7 +140,7 @@ def cmd_simulate(args) -> int:
         record=record,
         checkpoint=ckpt_path if args.checkpoint_every else None,
         checkpoint_every=args.checkpoint_every,
-        checkpoint_extra={"scene": scene.name},
+        checkpoint_extra={"scene": scene.name, "settings": settings_now},
         progress=not args.quiet,
         total_steps=args.steps,
     )

@@ -44,7 +44,7 @@ from ..version import __version__
 from . import formats
 from .checks import check_outputs, check_trajectory_bounds
 from .families import sample_trajectory
-from .io import sha256_file, write_json_atomic, write_npz
+from .io import output_root, sha256_file, write_json_atomic, write_npz
 from .report import Progress, write_tensorboard
 from .simulate import BatchRun, output_bounds, solver_config
 from .spec import DatasetSpec, periodic_axes
@@ -270,8 +270,17 @@ class _Dist:
 def generate(
     spec: DatasetSpec, out: str | os.PathLike, device: str = "cpu", quiet: bool = False, tensorboard: bool = True
 ) -> dict | None:
-    """Generate (or resume) the dataset of ``spec`` into ``out``; returns the summary on rank 0."""
+    """Generate (or resume) the dataset of ``spec`` into ``out``; returns the summary on rank 0.
+
+    Every file is written atomically and never through a symbolic link out of ``out``
+    (:mod:`torchsph.io.atomic`).
+    """
     out = Path(out)
+    with output_root(out):
+        return _generate(spec, out, device, quiet, tensorboard)
+
+
+def _generate(spec: DatasetSpec, out: Path, device: str, quiet: bool, tensorboard: bool) -> dict | None:
     t0 = time.perf_counter()
     _check_writers(spec)
     dist = _Dist(device)

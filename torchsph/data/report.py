@@ -59,7 +59,9 @@ def write_tensorboard(folder: str | Path, per_trajectory: dict[str, list[dict]],
     density error (mean and max over frames), retries and particle count; totals at step 0."""
     from torch.utils.tensorboard import SummaryWriter
 
-    folder = Path(folder)
+    from ..io.atomic import check_inside
+
+    folder = check_inside(folder)  # no link out of the active output folder
     shutil.rmtree(folder, ignore_errors=True)
     writer = SummaryWriter(log_dir=str(folder))
     try:

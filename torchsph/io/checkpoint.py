@@ -14,12 +14,12 @@ it loads with ``torch.load(path, weights_only=True)`` (no pickled classes):
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 
 import torch
 
 from ..state import ParticleState
+from .atomic import atomic_path
 
 FORMAT_VERSION = 1
 _STATE_TENSORS = ("positions", "velocities", "masses", "particle_type", "active", "batch")
@@ -83,8 +83,9 @@ def decode_object(data):
 def save_checkpoint(path, state: ParticleState, sim=None, extra: dict | None = None) -> Path:
     """Write a checkpoint of ``state`` (and ``sim``'s table capacities) to ``path`` atomically.
 
-    The data goes to ``path.tmp`` first and is renamed over ``path``, so an interrupted
-    write leaves the previous checkpoint intact.
+    The data goes to a temporary file first and is renamed over ``path``
+    (:func:`~torchsph.io.atomic.atomic_path`), so an interrupted write leaves the previous
+    checkpoint intact, and a link planted under the output folder is never written through.
     """
     path = Path(path)
     data = {
@@ -94,9 +95,8 @@ def save_checkpoint(path, state: ParticleState, sim=None, extra: dict | None = N
         "capacities": None if sim is None else capacities(sim),
         "extra": encode_object(extra or {}),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(data, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(data, tmp)
     return path
 
 
@@ -115,13 +115,48 @@ def load_checkpoint(path, device=None, sim=None) -> tuple[ParticleState, dict]:
         raise ValueError(f"{path} is not a readable torchsph checkpoint: {exc}") from exc
     if not isinstance(data, dict) or data.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path} is not a torchsph checkpoint of format version {FORMAT_VERSION}")
-    vort = decode_object(data["vorticity"])
-    if vort is not None and device is not None and hasattr(vort, "to"):
-        vort = vort.to(device=device)
-    state = ParticleState(**data["state"], vorticity=vort)
-    if sim is not None and data["capacities"] is not None:
-        restore_capacities(sim, data["capacities"])
-    return state, decode_object(data["extra"])
+    fields = _checked_fields(path, data)
+    try:
+        vort = decode_object(data.get("vorticity"))
+        if vort is not None and device is not None and hasattr(vort, "to"):
+            vort = vort.to(device=device)
+        state = ParticleState(**fields, vorticity=vort)
+    except (TypeError, ValueError, AttributeError, RuntimeError) as exc:
+        raise ValueError(f"{path} is a corrupt checkpoint: {exc}") from None
+    caps = data.get("capacities")
+    if sim is not None and caps is not None:
+        restore_capacities(sim, caps, where=str(path))
+    extra = decode_object(data.get("extra", {}))
+    if not isinstance(extra, dict):
+        raise ValueError(f"{path} is a corrupt checkpoint: extra must be a dict, got {type(extra).__name__}")
+    return state, extra
+
+
+def _checked_fields(path, data: dict) -> dict:
+    """The ``state`` entry's fields after checking their types and the step (names the field)."""
+    st = data.get("state")
+    if not isinstance(st, dict):
+        raise ValueError(f"{path} is a corrupt checkpoint: no state entry")
+    fields = {}
+    for name in _STATE_TENSORS:
+        t = st.get(name)
+        if name == "batch" and t is None:
+            fields[name] = None
+            continue
+        if not isinstance(t, torch.Tensor):
+            raise ValueError(f"{path} is a corrupt checkpoint: state.{name} must be a tensor, got {type(t).__name__}")
+        fields[name] = t
+    for name in ("positions", "velocities", "masses"):
+        if not fields[name].is_floating_point():
+            raise ValueError(f"{path} is a corrupt checkpoint: state.{name} must be floating point")
+    for name in ("positions", "velocities", "masses"):
+        if not bool(torch.isfinite(fields[name]).all()):
+            raise ValueError(f"{path} is a corrupt checkpoint: state.{name} holds NaN or infinite values")
+    step = st.get("step")
+    if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+        raise ValueError(f"{path} is a corrupt checkpoint: state.step must be an integer >= 0, got {step!r}")
+    fields["step"] = step
+    return fields
 
 
 def capacities(sim) -> dict:
@@ -137,8 +172,26 @@ def capacities(sim) -> dict:
     return caps
 
 
-def restore_capacities(sim, caps: dict) -> None:
-    """Grow ``sim``'s capacities to ``caps`` (never shrinks them)."""
+#: Most neighbours per particle a checkpoint may ask for (a corrupt value must not allocate gigabytes).
+MAX_CAPACITY = 1 << 20
+
+
+def _check_capacities(caps, where: str) -> None:
+    known = {f"{kind}_{attr}" for kind in ("fluid", "boundary") for attr in ("capacity", "candidate_capacity")}
+    if not isinstance(caps, dict):
+        raise ValueError(f"{where}: capacities must be a dict, got {type(caps).__name__}")
+    for key, value in caps.items():
+        values = value if key == "vorticity_levels" and isinstance(value, list) else [value]
+        if key not in known | {"vorticity_levels"}:
+            raise ValueError(f"{where}: unknown capacity {key!r} (known: {sorted(known | {'vorticity_levels'})})")
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int) or not -1 <= v <= MAX_CAPACITY:
+                raise ValueError(f"{where}: capacities.{key} must be integers in [-1, {MAX_CAPACITY}], got {value!r}")
+
+
+def restore_capacities(sim, caps: dict, where: str = "capacities") -> None:
+    """Grow ``sim``'s capacities to ``caps`` (never shrinks them); invalid entries raise naming ``where``."""
+    _check_capacities(caps, where)
     for key, value in caps.items():
         if key == "vorticity_levels":
             vorticity = getattr(sim, "vorticity", None)

@@ -21,13 +21,13 @@ A ``comment vorticity multilevel|sph_curl`` header line says which vorticity was
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..state import ParticleState
+from .atomic import atomic_path
 
 #: ``(name, numpy little-endian dtype, PLY type name)`` of every vertex property, in order.
 PLY_PROPERTIES: tuple[tuple[str, str, str], ...] = (
@@ -121,11 +121,8 @@ def ply_vertex_array(
 
 
 def write_ply(path, vertices: np.ndarray, comment: str | None = None) -> Path:
-    """Write a structured vertex array as binary little-endian PLY, atomically.
-
-    The file is written next to ``path`` and renamed into place, so a reader never sees a
-    half-written frame.
-    """
+    """Write a structured vertex array as binary little-endian PLY, atomically
+    (:func:`~torchsph.io.atomic.atomic_path`: a reader never sees a half-written frame)."""
     path = Path(path)
     props = {name: ply for name, _, ply in PLY_PROPERTIES}
     header = ["ply", "format binary_little_endian 1.0"]
@@ -134,11 +131,9 @@ def write_ply(path, vertices: np.ndarray, comment: str | None = None) -> Path:
     header.append(f"element vertex {len(vertices)}")
     header += [f"property {props.get(name, 'float')} {name}" for name in vertices.dtype.names]
     header.append("end_header")
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(("\n".join(header) + "\n").encode("ascii"))
         f.write(np.ascontiguousarray(vertices).tobytes())
-    os.replace(tmp, path)
     return path
 
 

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from ..scene.spec import FRAME_FORMATS
+from .atomic import check_inside, output_root, safe_mkdir, write_npz
 from .frames import frame_fields, write_state_ply
 from .render import render_particles, save_png, write_gif
 
@@ -78,14 +79,16 @@ class FrameRecorder:
         self.frames_dir = self.out / "frames"
         self.renders_dir = self.out / "renders"
         self.surfaces_dir = self.out / "surfaces"
-        self.frames_dir.mkdir(parents=True, exist_ok=True)
+        safe_mkdir(self.frames_dir, self.out)
         if self.options.surface_every and scene.config.dim == 3:
-            self.surfaces_dir.mkdir(parents=True, exist_ok=True)
+            safe_mkdir(self.surfaces_dir, self.out)
         if self.options.render_every:
-            self.renders_dir.mkdir(parents=True, exist_ok=True)
+            safe_mkdir(self.renders_dir, self.out)
         self.monitor = None
         if self.options.tensorboard is not None:
             from .monitor import TensorBoardMonitor
+
+            check_inside(self.options.tensorboard, self.out)  # event files are appended, not replaced: no link out
 
             self.monitor = TensorBoardMonitor(
                 self.options.tensorboard, mesh_every=self.options.mesh_every, purge_step=resume_step
@@ -111,17 +114,24 @@ class FrameRecorder:
             self.monitor.settings(settings, {m: 0.0 for m in metrics})
 
     def frame(self, step: int, state, stacked: dict[str, torch.Tensor], step_time_s: float = 0.0) -> dict:
-        """Write one frame; returns ``{kind: path}`` of the files written."""
+        """Write one frame; returns ``{kind: path}`` of the files written (each atomically, never through a
+        symbolic link out of ``out``: :mod:`torchsph.io.atomic`)."""
+        with output_root(self.out):
+            return self._frame(step, state, stacked, step_time_s)
+
+    def _frame(self, step: int, state, stacked: dict[str, torch.Tensor], step_time_s: float) -> dict:
         opts, written = self.options, {}
         name = f"frame_{step:06d}"
         density, vorticity, source = frame_fields(self.sim, state)
         if "npz" in opts.formats:
             path = self.frames_dir / f"{name}.npz"
-            np.savez_compressed(
+            write_npz(
                 path,
-                positions=state.positions.detach().cpu().numpy(),
-                velocities=state.velocities.detach().cpu().numpy(),
-                active=state.active.cpu().numpy(),
+                {
+                    "positions": state.positions.detach().cpu().numpy(),
+                    "velocities": state.velocities.detach().cpu().numpy(),
+                    "active": state.active.cpu().numpy(),
+                },
             )
             written["npz"] = path
         if "ply" in opts.formats:
@@ -176,4 +186,5 @@ class FrameRecorder:
         if not self.options.render_every:
             return None
         pngs = sorted(self.renders_dir.glob("frame_*.png"))
-        return write_gif(pngs, self.renders_dir / "animation.gif", fps=self.options.gif_fps)
+        with output_root(self.out):
+            return write_gif(pngs, self.renders_dir / "animation.gif", fps=self.options.gif_fps)

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from .atomic import atomic_path
+
 #: Control points of the colour map, ``(5, 3)`` RGB in 0..1 from low to high.
 COLORMAP = np.array([[0.05, 0.15, 0.85], [0.0, 0.75, 0.95], [0.2, 0.85, 0.25], [0.98, 0.85, 0.1], [0.9, 0.1, 0.05]])
 BACKGROUND = (24, 24, 28)
@@ -101,9 +103,10 @@ def render_particles(
 
 
 def save_png(path, image: np.ndarray) -> Path:
-    """Write an ``(H, W, 3)`` uint8 image as PNG."""
+    """Write an ``(H, W, 3)`` uint8 image as PNG, atomically."""
     path = Path(path)
-    Image.fromarray(image).save(path)
+    with atomic_path(path) as tmp:
+        Image.fromarray(image).save(tmp, format="PNG")
     return path
 
 
@@ -122,8 +125,8 @@ def write_gif(frames: list, path, fps: float = 10.0) -> Path | None:
             with Image.open(f) as im:
                 yield im.convert("RGB").quantize(colors=255)
 
-    with Image.open(frames[0]) as first:
+    with Image.open(frames[0]) as first, atomic_path(path) as tmp:
         first.convert("RGB").quantize(colors=255).save(
-            path, save_all=True, append_images=images(), duration=max(1, int(1000 / fps)), loop=0
+            tmp, format="GIF", save_all=True, append_images=images(), duration=max(1, int(1000 / fps)), loop=0
         )
     return path

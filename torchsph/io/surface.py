@@ -20,6 +20,7 @@ import torch
 from ..errors import check_positive
 from ..sph.kernels import poly6
 from ..sph.prototype import prototype_mass
+from .atomic import write_bytes_atomic
 
 #: Most (particle, grid node) pairs evaluated at once (bounds the memory of the scatter).
 CHUNK_PAIRS = 4_000_000
@@ -99,10 +100,10 @@ def surface_mesh(
 
 
 def write_surface(path, positions, spacing: float, **kwargs) -> Path | None:
-    """Write :func:`surface_mesh` of ``positions`` to ``path`` (format from the suffix: .ply, .obj, .stl)."""
+    """Write :func:`surface_mesh` of ``positions`` to ``path`` atomically (format from the suffix: .ply, .obj, .stl)."""
     mesh = surface_mesh(positions, spacing, **kwargs)
     if mesh is None:
         return None
     path = Path(path)
-    mesh.export(path)
-    return path
+    data = mesh.export(file_type=path.suffix.lstrip(".").lower())
+    return write_bytes_atomic(path, data.encode() if isinstance(data, str) else data)

@@ -177,10 +177,23 @@ def load_run_checkpoint(path, sim: Simulator, device=None) -> tuple[ParticleStat
     """``(state, record, extra)`` of a checkpoint written by :func:`run`; restores ``sim``'s
     capacities and its hooks' states."""
     state, extra = load_checkpoint(path, device=device, sim=sim)
-    record = RunRecord(history=list(extra.get("history", [])), totals=dict(extra.get("totals", RunRecord().totals)))
-    for hook, saved in zip(sim.state_hooks, extra.get("hooks", [])):
+    history, totals, hooks = extra.get("history", []), extra.get("totals", RunRecord().totals), extra.get("hooks", [])
+    if not isinstance(history, list) or not all(isinstance(h, dict) and isinstance(h.get("step"), int)
+                                                and 0 <= h["step"] <= state.step for h in history):  # fmt: skip
+        raise ValueError(f"{path} is a corrupt checkpoint: history must be frames with steps in [0, {state.step}]")
+    if not isinstance(totals, dict) or not all(isinstance(totals.get(k), int | float) for k in RunRecord().totals):
+        raise ValueError(f"{path} is a corrupt checkpoint: totals must hold {sorted(RunRecord().totals)} numbers")
+    if not isinstance(hooks, list) or len(hooks) > len(sim.state_hooks):
+        raise ValueError(f"{path} is a corrupt checkpoint: it holds {len(hooks) if isinstance(hooks, list) else '?'} "
+                         f"hook states but the scene has {len(sim.state_hooks)} hooks (emitters, sinks)")  # fmt: skip
+    record = RunRecord(history=list(history), totals=dict(totals))
+    for i, (hook, saved) in enumerate(zip(sim.state_hooks, hooks)):
         if saved is not None:
-            hook.restore_checkpoint_state(saved)
+            try:
+                hook.restore_checkpoint_state(saved)
+            except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:
+                name = type(hook).__name__
+                raise ValueError(f"{path} is a corrupt checkpoint: hooks[{i}] ({name}): {exc!r}") from None
     return state, record, extra
 
 
