@@ -2,19 +2,26 @@
 
 from __future__ import annotations
 
-import torch
+from pathlib import Path
 
 from ..data.generate import generate
 from ..data.spec import load_spec
+from ..errors import Interrupted
+from .common import setup
 
 
 def cmd_generate(args) -> int:
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError("--device cuda requested but torch.cuda.is_available() is False")
+    setup(args)  # --threads >= 1, a usable --device
     spec = load_spec(args.spec, small=args.small)
-    summary = generate(spec, args.out, device=args.device, quiet=args.quiet, tensorboard=not args.no_tensorboard)
+    try:
+        summary = generate(spec, args.out, device=args.device, quiet=args.quiet, tensorboard=not args.no_tensorboard)
+    except KeyboardInterrupt:
+        done = len(list(Path(args.out).glob("shards/*/*.json")))
+        total = sum(spec.split_sizes().values())
+        raise Interrupted(
+            f"torchsph generate stopped: {done} of {total} trajectories are complete under {Path(args.out) / 'shards'} "
+            "(each file complete); run the same command again to resume"
+        ) from None
     if summary is not None and not args.quiet:
         print(
             f"wrote {', '.join(summary['files'])} to {args.out} "

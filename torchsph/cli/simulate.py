@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from ..data.io import output_root, write_bytes_atomic
-from ..errors import UnsafeOutput
+from ..errors import Interrupted, UnsafeOutput, check_disk
 from ..io.atomic import links_leaving
 from ..scene.builtin import SCENES
 from .common import DTYPES, add_scene_args, apply_overrides, build_scene, json_default, setup
@@ -83,6 +83,28 @@ def check_out_folder(out: Path, resume: bool) -> None:
         )
 
 
+def check_output_size(args, scene, out: Path) -> None:
+    """Refuse a run whose frame files would not fit the free disk under ``--out`` (estimate:
+    ``frames x particles x bytes per particle`` of the chosen formats)."""
+    n, dim = scene.state.num_particles, scene.config.dim
+    per = {"npz": 2 * dim * scene.state.positions.element_size() + 1, "ply": 48}
+    formats = ("npz", "ply") if args.frame_format == "both" else (args.frame_format,)
+    frames = args.steps // args.frame_every + 1
+    check_disk(
+        f"{frames} frames of {n} particles", frames * n * sum(per[f] for f in formats), out,
+        "lower --steps (or the scene's duration), raise --frame-every (output.frame_every) or use --frame-format npz",
+    )  # fmt: skip
+
+
+def _interrupt_message(args, out: Path, exc) -> str:
+    """What an interrupted ``simulate`` wrote and how to go on."""
+    frames = len(list((out / "frames").glob("frame_*.npz"))) + len(list((out / "frames").glob("frame_*.ply")))
+    text = f"torchsph simulate {exc} (frame files in {out / 'frames'}: {frames}, each complete)"
+    if (out / "checkpoint.pt").is_file():
+        return text + f"; continue with the same command and --resume (from {out / 'checkpoint.pt'})"
+    return text + f"; nothing to resume from: delete {out} and run again"
+
+
 def cmd_simulate(args) -> int:
     setup(args)
     scene, defaults, tensorboard_default = _simulate_scene(args)
@@ -94,6 +116,7 @@ def cmd_simulate(args) -> int:
             raise ValueError(f"--{name.replace('_', '-')} must be >= {1 if name == 'frame_every' else 0}")
     out = Path(args.out)
     check_out_folder(out, args.resume)
+    check_output_size(args, scene, out)
     with output_root(out):  # every write below: atomic, never through a link out of --out
         return _simulate(args, scene, tensorboard_default, out)
 
@@ -131,19 +154,24 @@ def _simulate(args, scene, tensorboard_default: bool, out: Path) -> int:
     settings = {"scene": scene.name, "particles": scene.state.num_particles, "steps": args.steps}
     settings |= dataclasses.asdict(scene.config)
     recorder.settings(settings, ["final/density_error_mean", "final/max_speed", "final/particles_outside"])
-    result = run(
-        sim,
-        state,
-        max(0, args.steps - start),
-        args.frame_every,
-        on_frame=[lambda f: recorder.frame(f.state.step, f.state, f.stacked, f.step_time_s)],
-        record=record,
-        checkpoint=ckpt_path if args.checkpoint_every else None,
-        checkpoint_every=args.checkpoint_every,
-        checkpoint_extra={"scene": scene.name, "settings": settings_now},
-        progress=not args.quiet,
-        total_steps=args.steps,
-    )
+    try:
+        result = run(
+            sim,
+            state,
+            max(0, args.steps - start),
+            args.frame_every,
+            on_frame=[lambda f: recorder.frame(f.state.step, f.state, f.stacked, f.step_time_s)],
+            record=record,
+            checkpoint=ckpt_path if args.checkpoint_every else None,
+            checkpoint_every=args.checkpoint_every,
+            checkpoint_extra={"scene": scene.name, "settings": settings_now},
+            progress=not args.quiet,
+            total_steps=args.steps,
+        )
+    except Interrupted as exc:
+        if recorder.monitor is not None:
+            recorder.monitor.writer.close()  # flush the events written so far
+        raise Interrupted(_interrupt_message(args, out, exc), exc.step, exc.checkpoint_step) from None
     history = result.record.history
     final = history[-1] if history else {}
     animation = recorder.finish(

@@ -42,6 +42,7 @@ from ..ops.backends import h5py_available
 from ..state import ParticleType
 from ..version import __version__
 from . import formats
+from .budget import check_dataset_disk
 from .checks import check_outputs, check_trajectory_bounds
 from .families import sample_trajectory
 from .io import output_root, sha256_file, write_json_atomic, write_npz
@@ -276,6 +277,7 @@ def generate(
     (:mod:`torchsph.io.atomic`).
     """
     out = Path(out)
+    check_dataset_disk(spec, out)
     with output_root(out):
         return _generate(spec, out, device, quiet, tensorboard)
 

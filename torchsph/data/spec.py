@@ -44,6 +44,7 @@ import os
 from pathlib import Path
 
 from ..simulator.config import MAX_PARTICLE_SHIFTING
+from .budget import check_spec_size
 
 try:
     import tomllib
@@ -182,6 +183,7 @@ def parse_spec(raw: dict, small: bool = False, source: str | None = None) -> Dat
         _check_keys(overrides, "small.")
         raw = _deep_merge(raw, overrides)
     values = _resolve(raw)
+    check_spec_size(values)
     ob = values["obstacle"]
     if ob is not None and ob["mesh"] != "default":
         mesh = _mesh_file(ob["mesh"], source)

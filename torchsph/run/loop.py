@@ -13,7 +13,9 @@ vorticity-level CFL and raises :class:`~torchsph.errors.SimulationDiverged`). Af
    state, the table capacities, the record and the hooks' states,
 4. advances the progress bar.
 
-A divergence ends the run with ``status="diverged"`` and the error; nothing after the last
+Ctrl-C raises :class:`~torchsph.errors.Interrupted` (a ``KeyboardInterrupt``) with the last
+complete frame's step and the last checkpoint's; every file written so far is complete (the
+writers are atomic). A divergence ends the run with ``status="diverged"`` and the error; nothing after the last
 good frame is recorded. A run that finished but needed help or lost its fluid ends with
 ``status="degraded"`` and one line per finding in ``RunResult.findings`` (:func:`assess`):
 particles projected back into the domain (they had passed a wall), a maximum density error
@@ -30,7 +32,7 @@ from pathlib import Path
 
 import torch
 
-from ..errors import SimulationDiverged
+from ..errors import Interrupted, SimulationDiverged
 from ..io.checkpoint import load_checkpoint, save_checkpoint
 from ..io.monitor import ProgressBar
 from ..simulator.simulator import Simulator
@@ -237,7 +239,7 @@ def run(
     extra = dict(checkpoint_extra or {})
     bar = ProgressBar(total_steps or state.step + steps, start=state.step) if progress else None
     frames = 0
-    current = {"state": state, "t": time.perf_counter()}
+    current = {"state": state, "t": time.perf_counter(), "checkpoint": None}
     t0 = current["t"]
 
     def after_chunk(_done, st, stacked):
@@ -252,6 +254,7 @@ def run(
         frames += 1
         if checkpoint is not None and checkpoint_every and frames % checkpoint_every == 0:
             save_run_checkpoint(checkpoint, st, sim, record, extra)
+            current["checkpoint"] = st.step
         if bar is not None:
             bar.update(st.step, f"density_err={entry['density_error_mean']:.4f} max_speed={entry['max_speed']:.2f}")
         current["t"] = time.perf_counter()
@@ -261,6 +264,10 @@ def run(
         final = sim.run(state, steps, check_every=frame_every, callback=after_chunk)
     except SimulationDiverged as exc:  # raised by the checks, or by an on_frame callback
         status, error, exception, final = "diverged", str(exc), exc, current["state"]
+    except KeyboardInterrupt:
+        step, saved = current["state"].step, current["checkpoint"]
+        where = f"checkpoint at step {saved}" if saved is not None else "no checkpoint of this run"
+        raise Interrupted(f"stopped at step {step} (last complete frame); {where}", step, saved) from None
     if checkpoint is not None and status != "diverged":
         save_run_checkpoint(checkpoint, final, sim, record, extra)
     findings = [] if status == "diverged" else assess(record, final, degraded_density_error)

@@ -13,7 +13,7 @@ import math
 
 import torch
 
-from ..errors import check_positive
+from ..errors import check_particles, check_positive
 from ..simulator.config import SPHConfig
 from ..state import BoundaryParticles
 from .assemble import Scene, assemble
@@ -31,6 +31,10 @@ def fluid_block(lo, counts, spacing: float, dtype=torch.float32, device=None) ->
     """
     if any(int(c) < 1 for c in counts):
         raise ValueError(f"particle counts must all be >= 1, got {tuple(counts)}")
+    check_particles(
+        math.prod(int(c) for c in counts), len(counts), f"a fluid block of {'x'.join(str(int(c)) for c in counts)}",
+        "use fewer particles (--particles, fluid_blocks) or a larger spacing",
+    )  # fmt: skip
     axes = [float(lo[a]) + (torch.arange(int(c), dtype=torch.float64) + 0.5) * spacing for a, c in enumerate(counts)]
     grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(counts))
     return grid.to(dtype=dtype, device=device)

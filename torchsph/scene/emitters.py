@@ -16,7 +16,7 @@ import math
 import numpy as np
 import torch
 
-from ..errors import check_positive
+from ..errors import check_particles, check_positive
 from ..state import ParticleState
 
 
@@ -222,6 +222,8 @@ def preallocate(
     """
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
+    check_particles(state.positions.shape[0] + count, state.positions.shape[1], f"{count} emitter slots",
+                    "lower the emitter's capacity (emitters[].capacity) or its rate / duration")  # fmt: skip
     x = state.positions
     n = x.shape[0]
     if mass is None:

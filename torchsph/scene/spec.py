@@ -76,7 +76,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import check_positive
+from ..errors import check_particles, check_positive
 from ..simulator.config import SPHConfig
 from ..vorticity.config import VorticityConfig
 
@@ -357,6 +357,36 @@ class SceneSpec:
         for i, e in enumerate(self.emitters):
             if np.any(np.asarray(e.position) < lo) or np.any(np.asarray(e.position) > hi):
                 raise ValueError(f"emitters[{i}].position {e.position} is not inside the domain")
+        self._check_size()
+
+    def particle_estimate(self) -> dict[str, float]:
+        """Particles each part of the scene will hold, estimated from the settings alone (nothing is
+        built): ``{"fluid_blocks[i]": n, "emitters[i]": capacity, "domain (walls)": n}``."""
+        sp, dim = self.config.spacing, self.dim
+        out: dict[str, float] = {}
+        for i, b in enumerate(self.fluid_blocks):
+            out[f"fluid_blocks[{i}]"] = math.prod(max(1, round((h - low) / sp)) for low, h in zip(b.lo, b.hi))
+        for i, e in enumerate(self.emitters):
+            per_layer = (math.pi * (e.radius / sp) ** 2 if dim == 3 else 2 * e.radius / sp) + 1
+            rate = per_layer * e.speed / sp if e.rate is None else float(e.rate)
+            end = self.duration if e.end_time is None else float(e.end_time)
+            out[f"emitters[{i}]"] = float(e.capacity or max(per_layer, rate * (end - float(e.start_time))))
+        cells = [max(1, round(s / sp)) for s in self.domain.size]
+        layers = self.domain.boundary_layers or math.ceil(self.config.support_radius / sp)
+        out["domain (walls)"] = math.prod(n + 2 * layers for n in cells) - math.prod(cells)
+        return out
+
+    def _check_size(self) -> None:
+        """Refuse a scene too large for the memory, before anything is allocated (``errors.check_particles``)."""
+        parts = self.particle_estimate()
+        largest = max(parts, key=parts.get)
+        key = {"domain (walls)": "domain.size"}.get(largest, largest)
+        if largest.startswith("emitters"):
+            key += ".capacity (or its rate, end_time)"
+        check_particles(
+            sum(parts.values()), self.dim, "the scene",
+            f"its largest part is {largest} ({parts[largest]:.4g} particles): lower {key} or raise solver.spacing",
+        )  # fmt: skip
 
     @property
     def steps(self) -> int:

@@ -23,6 +23,7 @@ import math
 
 import torch
 
+from ..errors import check_memory, check_particles
 from ..spatial.search import NeighborSearch
 from ..state import BoundaryParticles
 from .kernels import density_kernel
@@ -56,6 +57,11 @@ def box_wall_points(lo, hi, spacing: float, layers: int = 2, dtype=torch.float32
         raise ValueError("lo and hi must both have length 2 or 3")
     if any(h <= low for low, h in zip(lo, hi)):
         raise ValueError(f"hi must exceed lo on every axis, got lo={lo}, hi={hi}")
+    counts = [max(1, round((high - low) / spacing)) for low, high in zip(lo, hi)]
+    lattice = math.prod(n + 2 * layers for n in counts)
+    advice = "use a smaller domain (domain.size, tank), fewer boundary_layers or a larger spacing"
+    check_memory(f"the wall lattice of the box {lo}..{hi} ({lattice:.4g} points)", lattice * (8 * len(lo) + 2), advice)
+    check_particles(lattice - math.prod(counts), len(lo), "the box walls", advice)
     axes, inside = [], []
     for low, high in zip(lo, hi):
         n = max(1, round((high - low) / spacing))

@@ -1,0 +1,61 @@
+"""Size estimates of a dataset spec, checked before anything is simulated or allocated.
+
+:func:`particles_per_trajectory` bounds the particles a trajectory writes from the spec's
+settings alone (the fluid's largest extent, capped by the box; the walls when
+``box.walls_in_output``). :func:`check_spec_size` refuses a spec whose generation would need
+more memory than the machine has -- a batch of ``trajectory.batch_size`` runs, one
+trajectory's ``(frames, N, dim)`` positions, and a split's trajectories held together while
+its ``.npz`` / ``.h5`` is merged -- and :func:`check_dataset_disk` one whose files would not
+fit the free disk under ``--out``. Errors name the keys to change
+(:class:`~torchsph.errors.ResourceLimit`).
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..errors import check_disk, check_memory, check_particles
+
+#: Copies of the positions a generation writes: shards, then the GNS ``.npz`` and the LagrangeBench ``.h5``.
+_COPIES = {"gns": 1, "lagrangebench": 1}
+
+
+def particles_per_trajectory(v: dict) -> int:
+    """Upper estimate of the particles one trajectory of the resolved spec values ``v`` writes."""
+    dx, dim = v["solver"]["spacing"], v["dim"]
+    cells = [max(1, round(s / dx)) for s in v["box"]["size"]]
+    box = math.prod(cells)
+    if v["box"].get("periodic"):
+        return box
+    fl = v["fluid"]
+    block = math.prod(max(1, round(hi / dx)) for _, hi in fl["size"])
+    n = min(int(fl["count"][1]) * block, box)
+    if v["box"]["walls_in_output"]:
+        ratio = v["solver"]["support_ratio"] or (2.0 if dim == 3 else 2.5)
+        layers = max(1, math.ceil(ratio - 1.0 - 1e-9))
+        n += math.prod(c + 2 * layers for c in cells) - box
+    return n
+
+
+def check_spec_size(v: dict) -> None:
+    """Refuse (naming the keys) a spec whose generation would need more memory than there is."""
+    n, dim, frames = particles_per_trajectory(v), v["dim"], v["trajectory"]["frames"]
+    batch = v["trajectory"]["batch_size"]
+    check_particles(batch * n, dim, f"a batch of {batch} trajectories",
+                    "lower trajectory.batch_size, fluid.size or box.size, or raise solver.spacing")  # fmt: skip
+    traj = frames * n * dim * 4
+    check_memory(f"one trajectory ({frames} frames x {n} particles)", batch * traj,
+                 "lower trajectory.frames, fluid.size or trajectory.batch_size")  # fmt: skip
+    split, size = max(v["splits"].items(), key=lambda kv: kv[1])
+    check_memory(f"merging splits.{split} ({size} trajectories x {frames} frames x {n} particles)", size * traj,
+                 f"lower splits.{split} or trajectory.frames")  # fmt: skip
+
+
+def check_dataset_disk(spec, out) -> None:
+    """Refuse a generation whose shards and split files would not fit the free disk under ``out``."""
+    v = spec.values
+    n, total = particles_per_trajectory(v), sum(v["splits"].values())
+    copies = 1 + sum(_COPIES[f] for f in v["output"]["formats"])
+    nbytes = copies * total * v["trajectory"]["frames"] * n * v["dim"] * 4
+    check_disk(f"{total} trajectories x {v['trajectory']['frames']} frames x {n} particles", nbytes, out,
+               "lower the splits, trajectory.frames or the fluid's size")  # fmt: skip
