@@ -20,16 +20,18 @@ from ..errors import check_disk, check_memory, check_particles
 _COPIES = {"gns": 1, "lagrangebench": 1}
 
 
-def particles_per_trajectory(v: dict) -> int:
-    """Upper estimate of the particles one trajectory of the resolved spec values ``v`` writes."""
+def particles_per_trajectory(v: dict, mean: bool = False) -> int:
+    """Estimate of the particles one trajectory of the resolved spec values ``v`` writes: the largest
+    (``mean=False``: the most blocks of the largest size) or the mean over the randomised fluid."""
     dx, dim = v["solver"]["spacing"], v["dim"]
     cells = [max(1, round(s / dx)) for s in v["box"]["size"]]
     box = math.prod(cells)
     if v["box"].get("periodic"):
         return box
     fl = v["fluid"]
-    block = math.prod(max(1, round(hi / dx)) for _, hi in fl["size"])
-    n = min(int(fl["count"][1]) * block, box)
+    pick = (lambda r: 0.5 * (r[0] + r[1])) if mean else (lambda r: r[1])
+    block = math.prod(max(1, round(pick(r) / dx)) for r in fl["size"])
+    n = min(round(pick(fl["count"]) * block), box)
     if v["box"]["walls_in_output"]:
         ratio = v["solver"]["support_ratio"] or (2.0 if dim == 3 else 2.5)
         layers = max(1, math.ceil(ratio - 1.0 - 1e-9))
@@ -47,15 +49,17 @@ def check_spec_size(v: dict) -> None:
     check_memory(f"one trajectory ({frames} frames x {n} particles)", batch * traj,
                  "lower trajectory.frames, fluid.size or trajectory.batch_size")  # fmt: skip
     split, size = max(v["splits"].items(), key=lambda kv: kv[1])
-    check_memory(f"merging splits.{split} ({size} trajectories x {frames} frames x {n} particles)", size * traj,
+    n = particles_per_trajectory(v, mean=True)
+    check_memory(f"merging splits.{split} ({size} trajectories x {frames} frames x {n} particles on average)",
+                 size * frames * n * dim * 4,
                  f"lower splits.{split} or trajectory.frames")  # fmt: skip
 
 
 def check_dataset_disk(spec, out) -> None:
     """Refuse a generation whose shards and split files would not fit the free disk under ``out``."""
     v = spec.values
-    n, total = particles_per_trajectory(v), sum(v["splits"].values())
+    n, total = particles_per_trajectory(v, mean=True), sum(v["splits"].values())
     copies = 1 + sum(_COPIES[f] for f in v["output"]["formats"])
     nbytes = copies * total * v["trajectory"]["frames"] * n * v["dim"] * 4
-    check_disk(f"{total} trajectories x {v['trajectory']['frames']} frames x {n} particles", nbytes, out,
+    check_disk(f"{total} trajectories x {v['trajectory']['frames']} frames x {n} particles on average", nbytes, out,
                "lower the splits, trajectory.frames or the fluid's size")  # fmt: skip

@@ -148,11 +148,15 @@ def load_spec(path: str | os.PathLike, small: bool = False) -> DatasetSpec:
     sha256 joins the spec (so the hash changes with the mesh, not with where it lies).
     """
     path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"spec file {path} does not exist" + (" (it is a folder)" if path.is_dir() else ""))
     try:
         with open(path, "rb") as f:
             raw = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (byte {exc.start}), so not a TOML spec") from None
     return parse_spec(raw, small=small, source=str(path))
 
 
@@ -175,12 +179,13 @@ def parse_spec(raw: dict, small: bool = False, source: str | None = None) -> Dat
     """Validate a spec given as a nested dict (the parsed TOML)."""
     raw = copy.deepcopy(raw)
     overrides = raw.pop("small", None)
-    if small:
-        if overrides is None:
-            raise ValueError("--small was given but the spec has no [small] table")
+    if overrides is not None:  # checked with or without --small: a typo there is found before it is needed
         if not isinstance(overrides, dict):
             raise ValueError("small must be a table")
         _check_keys(overrides, "small.")
+    if small:
+        if overrides is None:
+            raise ValueError("--small was given but the spec has no [small] table")
         raw = _deep_merge(raw, overrides)
     values = _resolve(raw)
     check_spec_size(values)

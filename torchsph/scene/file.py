@@ -43,9 +43,11 @@ def load_scene_file(path, transform=None) -> SceneSpec:
             data = splishsplash_tables(path)
         else:
             try:
-                data = tomllib.loads(path.read_text())
+                data = tomllib.loads(path.read_bytes().decode("utf-8"))
             except tomllib.TOMLDecodeError as exc:
                 raise ValueError(f"scene file {path} is not valid TOML: {exc}") from None
+            except UnicodeDecodeError as exc:
+                raise ValueError(f"scene file {path} is not UTF-8 text (byte {exc.start}): not a TOML scene") from None
         if transform is not None:
             data = transform(data)
         return SceneSpec.from_dict(data, base_dir=path.parent)

@@ -40,13 +40,38 @@ def load_mesh(mesh_or_path):
     path = Path(mesh_or_path)
     if not path.is_file():
         raise ValueError(f"mesh file {path} does not exist")
+    _check_mesh_bytes(path)
     try:
-        mesh = trimesh.load(path, force="mesh")
+        mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for broken files
-        raise ValueError(f"mesh file {path} could not be read: {exc}") from exc
+        raise ValueError(f"mesh file {path} could not be read as {path.suffix or 'a mesh'}: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"mesh file {path} holds no triangles")
-    return mesh
+    bad = ~np.isfinite(np.asarray(mesh.vertices)).all(1)
+    if bad.any():
+        raise ValueError(f"mesh file {path} has {int(bad.sum())} vertices that are not finite (NaN or inf), "
+                         f"the first is vertex {int(np.argmax(bad)) + 1}")  # fmt: skip
+    return trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=True)
+
+
+#: Mesh formats stored as text (their files must be UTF-8).
+_TEXT_FORMATS = (".obj", ".off")
+
+
+def _check_mesh_bytes(path: Path) -> None:
+    """Refuse files that cannot be the format their suffix names, before trimesh guesses (naming the path)."""
+    raw = path.read_bytes()
+    suffix = path.suffix.lower()
+    if suffix == ".stl":
+        binary = len(raw) >= 84 and 84 + 50 * int.from_bytes(raw[80:84], "little") == len(raw)
+        if not binary and not raw.lstrip()[:5].lower() == b"solid":
+            raise ValueError(f"mesh file {path} is not an STL file (neither binary STL of a consistent size nor "
+                             "ASCII STL starting with 'solid')")  # fmt: skip
+    elif suffix in _TEXT_FORMATS:
+        try:
+            raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"mesh file {path} is not a text {suffix} file (not UTF-8 at byte {exc.start})") from None
 
 
 def _candidates(triangles: np.ndarray, step: float) -> np.ndarray:
@@ -234,6 +259,19 @@ def clear_of(positions: torch.Tensor, solid_points: torch.Tensor, clearance: flo
         return torch.ones(len(positions), dtype=torch.bool, device=positions.device)
     d, _ = cKDTree(solid_points.detach().cpu().double().numpy()).query(positions.detach().cpu().double().numpy())
     return torch.as_tensor(d >= clearance, device=positions.device)
+
+
+def inside_mesh(mesh, points: np.ndarray, pitch: float) -> np.ndarray:
+    """``(N,)`` bool: which ``points`` (``(N, 3)`` m) lie inside ``mesh``, on a voxel grid of ``pitch`` m
+    (the surface voxelised, its enclosed cells filled): exact up to one cell at the surface; an open
+    mesh encloses nothing."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lo, hi = mesh.bounds
+    near = ((points >= lo - pitch) & (points <= hi + pitch)).all(1)
+    out = np.zeros(len(points), dtype=bool)
+    if near.any():
+        out[near] = mesh.voxelized(pitch=pitch).fill().is_filled(points[near])
+    return out
 
 
 def default_obstacle(radius: float = 1.0, subdivisions: int = 4):

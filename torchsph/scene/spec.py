@@ -393,12 +393,22 @@ class SceneSpec:
         return max(1, round(self.duration / self.config.dt))
 
     def _obstacle(self, ob: Obstacle, config):
-        from .obstacles import circle_boundary, default_obstacle, obstacle_boundary
+        """``(boundary particles, inside)`` of an obstacle; ``inside(points (N, dim) numpy) -> (N,) bool``."""
+        from .obstacles import (
+            circle_boundary,
+            default_obstacle,
+            inside_mesh,
+            load_mesh,
+            obstacle_boundary,
+            transform_mesh,
+        )
 
         h, rho0, kernel = config.support_radius, config.rest_density, config.density_kernel
         if ob.mesh == "circle":
             radius = ob.scale if not isinstance(ob.scale, tuple) else ob.scale[0]
-            return circle_boundary(ob.translation, radius, config.spacing, h, rho0, kernel=kernel)
+            centre = np.asarray(ob.translation)
+            bp = circle_boundary(ob.translation, radius, config.spacing, h, rho0, kernel=kernel)
+            return bp, lambda x: np.linalg.norm(x - centre, axis=1) < radius
         if ob.mesh == "default":
             mesh = default_obstacle()
         elif ob.mesh == "sphere":
@@ -408,13 +418,13 @@ class SceneSpec:
         else:
             path = Path(ob.mesh)
             mesh = path if path.is_absolute() else self.base_dir / path
-        return obstacle_boundary(
-            mesh, config.spacing, h, rho0, translation=ob.translation, scale=ob.scale, rotation=ob.rotation,
-            kernel=kernel,
-        )  # fmt: skip
+        placed = transform_mesh(load_mesh(mesh), ob.translation, ob.scale, ob.rotation)
+        bp = obstacle_boundary(placed, config.spacing, h, rho0, kernel=kernel)
+        return bp, lambda x: inside_mesh(placed, x, 0.5 * config.spacing)
 
     def build(self, dtype=torch.float32, device="cpu"):
-        """The :class:`~torchsph.scene.builtin.Scene`; fluid closer than 0.75 spacing to an obstacle is left out."""
+        """The :class:`~torchsph.scene.builtin.Scene`; fluid inside an obstacle or closer than 0.75 spacing to
+        its surface is left out; an obstacle with no particle inside the domain raises naming it."""
         from .assemble import assemble
         from .builtin import fluid_block
         from .emitters import NozzleEmitter, SinkBox, nozzle_pattern, preallocate
@@ -431,11 +441,23 @@ class SceneSpec:
             velocities.append(torch.tensor(b.velocity, dtype=torch.float64).expand_as(block))
         fluid = torch.cat(parts) if parts else torch.zeros(0, self.dim, dtype=torch.float64)
         vel = torch.cat(velocities) if velocities else torch.zeros_like(fluid)
-        solids = [self._obstacle(ob, config) for ob in self.obstacles]
-        if solids:
-            keep = clear_of(fluid, torch.cat([s.positions for s in solids]), 0.75 * sp)
-            fluid, vel = fluid[keep], vel[keep]
         d = self.domain
+        lo, hi = np.asarray(d.lo), np.asarray(d.lo) + np.asarray(d.size)
+        solids, keep = [], torch.ones(len(fluid), dtype=torch.bool)
+        for i, ob in enumerate(self.obstacles):
+            bp, inside = self._obstacle(ob, config)
+            x = bp.positions.detach().cpu().double().numpy()
+            if not ((x >= lo) & (x <= hi)).all(1).any():
+                box = f"{x.min(0).round(4).tolist()}..{x.max(0).round(4).tolist()}"
+                raise ValueError(
+                    f"obstacles[{i}] ({ob.mesh}, {box}) lies outside the domain {lo.tolist()}..{hi.tolist()}: "
+                    f"move obstacles[{i}].translation into the tank"
+                )
+            solids.append(bp)
+            keep &= ~torch.as_tensor(inside(fluid.numpy()))  # fluid inside the obstacle, not only near its surface
+        if solids:
+            keep &= clear_of(fluid, torch.cat([s.positions for s in solids]), 0.75 * sp)
+            fluid, vel = fluid[keep], vel[keep]
         scene = assemble(self.name, config, fluid, d.size, lo=d.lo, velocities=vel, boundary_layers=d.boundary_layers,
                          obstacles=solids, dtype=dtype, device=device)  # fmt: skip
         state = scene.state
