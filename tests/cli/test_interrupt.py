@@ -38,7 +38,7 @@ def test_ctrl_c_in_simulate_is_one_line_and_the_run_resumes(tmp_path, monkeypatc
     assert "stopped at step 4" in err and "checkpoint at step 4" in err and "--resume" in err
     _no_partial_files(out)
     assert sorted(p.name for p in (out / "frames").iterdir()) == [
-        "frame_000002.npz", "frame_000002.ply", "frame_000004.npz", "frame_000004.ply"]  # fmt: skip
+        f"frame_00000{s}.{ext}" for s in (0, 2, 4) for ext in ("npz", "ply")]  # fmt: skip
     assert not (out / "summary.json").exists()
     monkeypatch.undo()
     assert main([*SMALL, "--steps", "8", "--out", str(out), "--resume"]) == 0
@@ -53,7 +53,7 @@ def test_ctrl_c_while_a_frame_is_written_leaves_no_torn_file(tmp_path, monkeypat
     import torchsph.io.frames as frames
 
     out = tmp_path / "run"
-    _interrupt_after(monkeypatch, frames.np, "ascontiguousarray", 2)  # inside the second PLY write
+    _interrupt_after(monkeypatch, frames.np, "ascontiguousarray", 3)  # inside the third PLY write (step 4)
     assert main([*SMALL, "--steps", "8", "--out", str(out)]) == EXIT_INTERRUPTED
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "stopped at step" in err

@@ -154,6 +154,8 @@ def _simulate(args, scene, tensorboard_default: bool, out: Path) -> int:
     settings = {"scene": scene.name, "particles": scene.state.num_particles, "steps": args.steps}
     settings |= dataclasses.asdict(scene.config)
     recorder.settings(settings, ["final/density_error_mean", "final/max_speed", "final/particles_outside"])
+    if not args.resume:
+        recorder.frame(start, state, {})  # the initial condition (a resumed run wrote it before)
     try:
         result = run(
             sim,
@@ -206,7 +208,7 @@ def _simulate(args, scene, tensorboard_default: bool, out: Path) -> int:
         "history": history,
     }
     write_bytes_atomic(out / "summary.json", json.dumps(summary, indent=2, default=json_default).encode())
-    print(f"wrote {len(history)} frames to {recorder.frames_dir} and {out / 'summary.json'}")
+    print(f"wrote {recorder.frame_count} frames to {recorder.frames_dir} and {out / 'summary.json'}")
     if animation is not None:
         print(f"animation: {animation}")
     if result.status == "diverged":
