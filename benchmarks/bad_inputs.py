@@ -350,7 +350,7 @@ def classify(case: Case, rc, text: str, folder: Path) -> tuple[str, str]:
         victims = [folder / case.outside] + ([folder / "victim2.txt"] if (folder / "victim2.txt").exists() else [])
         if case.outside == "PWNED_MARKER" and (folder / case.outside).exists():
             return "silent", "the checkpoint ran a command"
-        if any(v.exists() and v.read_text() != "user data" for v in victims if v.name != "PWNED_MARKER"):
+        if any(v.exists() and v.read_bytes() != b"user data" for v in victims if v.name != "PWNED_MARKER"):
             return "silent", "a file outside --out was overwritten"
     lines = [ln for ln in text.splitlines() if ln.strip()]
     if "Traceback (most recent call last)" in text:

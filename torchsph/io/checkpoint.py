@@ -113,7 +113,8 @@ def load_checkpoint(path, device=None, sim=None) -> tuple[ParticleState, dict]:
         data = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:  # unpickling errors come in many types
         raise ValueError(f"{path} is not a readable torchsph checkpoint: {exc}") from exc
-    if not isinstance(data, dict) or data.get("format_version") != FORMAT_VERSION:
+    version = data.get("format_version") if isinstance(data, dict) else None
+    if isinstance(version, bool) or not isinstance(version, int) or version != FORMAT_VERSION:
         raise ValueError(f"{path} is not a torchsph checkpoint of format version {FORMAT_VERSION}")
     fields = _checked_fields(path, data)
     try:

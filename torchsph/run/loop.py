@@ -175,14 +175,41 @@ def save_run_checkpoint(path, state: ParticleState, sim: Simulator, record: RunR
     save_checkpoint(path, state, sim, payload)
 
 
+def _plain(value) -> bool:
+    """Whether ``value`` is JSON-like (numbers, strings, booleans, ``None``, lists and str-keyed dicts of them)."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return True
+    if isinstance(value, list | tuple):
+        return all(_plain(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _plain(v) for k, v in value.items())
+    return False
+
+
+#: History values the run reads back (:func:`assess`, :class:`RunRecord`): numbers when present.
+_NUMERIC = ("time", "wall_corrections", "density_error_max", "density_error_mean", "max_speed")
+
+
+def _frame_ok(h, last_step: int) -> bool:
+    """Whether a saved history entry is a frame the run can continue from."""
+    def number(v):
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    return (isinstance(h, dict) and _plain(h) and isinstance(h.get("step"), int) and not isinstance(h["step"], bool)
+            and 0 <= h["step"] <= last_step and all(number(h[k]) for k in _NUMERIC if k in h))  # fmt: skip
+
+
 def load_run_checkpoint(path, sim: Simulator, device=None) -> tuple[ParticleState, RunRecord, dict]:
     """``(state, record, extra)`` of a checkpoint written by :func:`run`; restores ``sim``'s
     capacities and its hooks' states."""
     state, extra = load_checkpoint(path, device=device, sim=sim)
     history, totals, hooks = extra.get("history", []), extra.get("totals", RunRecord().totals), extra.get("hooks", [])
-    if not isinstance(history, list) or not all(isinstance(h, dict) and isinstance(h.get("step"), int)
-                                                and 0 <= h["step"] <= state.step for h in history):  # fmt: skip
-        raise ValueError(f"{path} is a corrupt checkpoint: history must be frames with steps in [0, {state.step}]")
+    if not isinstance(history, list) or not all(_frame_ok(h, state.step) for h in history):
+        raise ValueError(f"{path} is a corrupt checkpoint: history must be frames with steps in [0, {state.step}] "
+                         "and plain numbers")  # fmt: skip
+    for key in ("scene", "settings"):
+        if key in extra and not _plain(extra[key]):
+            raise ValueError(f"{path} is a corrupt checkpoint: extra.{key} must hold plain values")
     if not isinstance(totals, dict) or not all(isinstance(totals.get(k), int | float) for k in RunRecord().totals):
         raise ValueError(f"{path} is a corrupt checkpoint: totals must hold {sorted(RunRecord().totals)} numbers")
     if not isinstance(hooks, list) or len(hooks) > len(sim.state_hooks):
@@ -193,7 +220,7 @@ def load_run_checkpoint(path, sim: Simulator, device=None) -> tuple[ParticleStat
         if saved is not None:
             try:
                 hook.restore_checkpoint_state(saved)
-            except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:
+            except (TypeError, ValueError, KeyError, IndexError, AttributeError, RuntimeError) as exc:
                 name = type(hook).__name__
                 raise ValueError(f"{path} is a corrupt checkpoint: hooks[{i}] ({name}): {exc!r}") from None
     return state, record, extra

@@ -30,7 +30,7 @@ def fluid_block(lo, counts, spacing: float, dtype=torch.float32, device=None) ->
     (:func:`torchsph.sph.boundary.box_wall_points`).
     """
     if any(int(c) < 1 for c in counts):
-        raise ValueError(f"particle counts must all be >= 1, got {tuple(counts)}")
+        raise ValueError(f"particle counts (--particles, fluid block sizes) must all be >= 1, got {tuple(counts)}")
     check_particles(
         math.prod(int(c) for c in counts), len(counts), f"a fluid block of {'x'.join(str(int(c)) for c in counts)}",
         "use fewer particles (--particles, fluid_blocks) or a larger spacing",
