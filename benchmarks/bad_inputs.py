@@ -308,7 +308,8 @@ def cases() -> list[Case]:
     c.append(Case("json_invalid", "json", sim("scene.json"), "scene.json", {"scene.json": "{broken"}))
     c.append(Case("json_non_utf8", "json", sim("scene.json"), "scene.json", {"scene.json": b"\xff\xfe{}"}))
     # ----------------------------------------------------------------- Ctrl-C
-    c.append(Case("ctrl_c_simulate", "interrupt", [*BUILTIN[:7], "100000", *BUILTIN[8:], "--out", "out"],
+    c.append(Case("ctrl_c_simulate", "interrupt", [*BUILTIN[:7], "100000", *BUILTIN[8:], "--out", "out",
+                                                   "--checkpoint-every", "1"],
                   "--resume", interrupt="out/frames/frame_000003.npz"))  # fmt: skip
     c.append(Case("ctrl_c_generate", "interrupt", gen(), "resume", {"spec.toml": edit(SPEC, "train = 1\n",
                   "train = 50\n")}, interrupt="data/shards/train/00000.json"))  # fmt: skip

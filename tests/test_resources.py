@@ -59,7 +59,7 @@ def test_builders_check_before_allocating():
         box_wall_points([0, 0, 0], [1e4, 1e4, 1e4], 0.01)
 
 
-def test_huge_splits_and_frames_are_refused_at_parse_time():
+def test_huge_splits_and_frames_are_refused_at_parse_time(monkeypatch):
     from tests.data.test_data_generate import TINY  # the suite's tiny spec
     from torchsph.scene.file import tomllib
 
@@ -71,6 +71,14 @@ def test_huge_splits_and_frames_are_refused_at_parse_time():
     raw["trajectory"]["frames"] = 10**8
     with pytest.raises(ResourceLimit, match="lower trajectory.frames"):
         parse_spec(raw)
+    raw = tomllib.loads(TINY)
+    raw["trajectory"]["frames"] = 10**6  # fits the memory, but 2e6 solver steps (1 group, write_every 2)
+    raw["splits"] = {"train": 1}
+    monkeypatch.setenv("TORCHSPH_MAX_STEPS", "1e6")
+    with pytest.raises(ResourceLimit, match=r"needs 2e\+06 solver steps .* TORCHSPH_MAX_STEPS = 1e\+06"):
+        parse_spec(raw)
+    monkeypatch.setenv("TORCHSPH_MAX_STEPS", "3e6")
+    parse_spec(raw)  # the override allows it
 
 
 def test_simulate_refuses_frames_that_cannot_fit_the_disk(tmp_path, capsys):

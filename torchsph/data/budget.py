@@ -13,8 +13,9 @@ fit the free disk under ``--out``. Errors name the keys to change
 from __future__ import annotations
 
 import math
+import os
 
-from ..errors import check_disk, check_memory, check_particles
+from ..errors import ResourceLimit, check_disk, check_memory, check_particles
 
 #: Copies of the positions a generation writes: shards, then the GNS ``.npz`` and the LagrangeBench ``.h5``.
 _COPIES = {"gns": 1, "lagrangebench": 1}
@@ -39,8 +40,14 @@ def particles_per_trajectory(v: dict, mean: bool = False) -> int:
     return n
 
 
+#: Most solver steps a generation may take (groups x frames x write_every) unless ``TORCHSPH_MAX_STEPS``
+#: allows more: the shipped specs take at most a few 1e5; 2e7 steps are hours of CPU time.
+MAX_STEPS_ENV, MAX_STEPS = "TORCHSPH_MAX_STEPS", 20_000_000
+
+
 def check_spec_size(v: dict) -> None:
-    """Refuse (naming the keys) a spec whose generation would need more memory than there is."""
+    """Refuse (naming the keys) a spec whose generation would need more memory than there is, or more
+    solver steps than :data:`MAX_STEPS` (``TORCHSPH_MAX_STEPS`` raises it): a hang of hours is refused up front."""
     n, dim, frames = particles_per_trajectory(v), v["dim"], v["trajectory"]["frames"]
     batch = v["trajectory"]["batch_size"]
     check_particles(batch * n, dim, f"a batch of {batch} trajectories",
@@ -53,6 +60,18 @@ def check_spec_size(v: dict) -> None:
     check_memory(f"merging splits.{split} ({size} trajectories x {frames} frames x {n} particles on average)",
                  size * frames * n * dim * 4,
                  f"lower splits.{split} or trajectory.frames")  # fmt: skip
+    groups = sum(math.ceil(size / batch) for size in v["splits"].values())
+    steps = groups * frames * v["trajectory"]["write_every"]
+    try:
+        limit = int(float(os.environ.get(MAX_STEPS_ENV, MAX_STEPS)))
+    except ValueError:
+        raise ValueError(f"{MAX_STEPS_ENV} must be a number of steps, got {os.environ[MAX_STEPS_ENV]!r}") from None
+    if steps > limit:
+        raise ResourceLimit(
+            f"the generation needs {steps:.4g} solver steps ({groups} trajectory groups x {frames} frames x "
+            f"{v['trajectory']['write_every']} steps per frame), more than {MAX_STEPS_ENV} = {limit:.4g}: lower "
+            f"trajectory.frames, trajectory.write_every or the splits (or set {MAX_STEPS_ENV} to allow it)"
+        )
 
 
 def check_dataset_disk(spec, out) -> None:
