@@ -7,7 +7,9 @@ import json
 import sys
 from pathlib import Path
 
-from ..data.io import write_bytes_atomic
+from ..data.io import output_root, write_bytes_atomic
+from ..errors import Interrupted, UnsafeOutput, check_disk
+from ..io.atomic import links_leaving
 from ..scene.builtin import SCENES
 from .common import DTYPES, add_scene_args, apply_overrides, build_scene, json_default, setup
 
@@ -63,6 +65,13 @@ def check_out_folder(out: Path, resume: bool) -> None:
     if resume:
         if not (out / "checkpoint.pt").is_file():
             raise ValueError(f"--resume: no checkpoint at {out / 'checkpoint.pt'} (run without --resume first)")
+        leaving = links_leaving(out)
+        if leaving:
+            link, target = leaving[0]
+            raise UnsafeOutput(
+                f"--out {out} holds {len(leaving)} symbolic link(s) leading out of it, e.g. {link} -> {target}: "
+                "a resumed run would write through them; remove them first"
+            )
         return
     found = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
     if "checkpoint.pt" in found or "summary.json" in found:
@@ -74,10 +83,29 @@ def check_out_folder(out: Path, resume: bool) -> None:
         )
 
 
-def cmd_simulate(args) -> int:
-    from ..io.recording import FrameRecorder
-    from ..run import RunRecord, load_run_checkpoint, run
+def check_output_size(args, scene, out: Path) -> None:
+    """Refuse a run whose frame files would not fit the free disk under ``--out`` (estimate:
+    ``frames x particles x bytes per particle`` of the chosen formats)."""
+    n, dim = scene.state.num_particles, scene.config.dim
+    per = {"npz": 2 * dim * scene.state.positions.element_size() + 1, "ply": 48}
+    formats = ("npz", "ply") if args.frame_format == "both" else (args.frame_format,)
+    frames = args.steps // args.frame_every + 1
+    check_disk(
+        f"{frames} frames of {n} particles", frames * n * sum(per[f] for f in formats), out,
+        "lower --steps (or the scene's duration), raise --frame-every (output.frame_every) or use --frame-format npz",
+    )  # fmt: skip
 
+
+def _interrupt_message(args, out: Path, exc) -> str:
+    """What an interrupted ``simulate`` wrote and how to go on."""
+    frames = len(list((out / "frames").glob("frame_*.npz"))) + len(list((out / "frames").glob("frame_*.ply")))
+    text = f"torchsph simulate {exc} (frame files in {out / 'frames'}: {frames}, each complete)"
+    if (out / "checkpoint.pt").is_file():
+        return text + f"; continue with the same command and --resume (from {out / 'checkpoint.pt'})"
+    return text + f"; nothing to resume from: delete {out} and run again"
+
+
+def cmd_simulate(args) -> int:
     setup(args)
     scene, defaults, tensorboard_default = _simulate_scene(args)
     for name, value in defaults.items():
@@ -88,16 +116,37 @@ def cmd_simulate(args) -> int:
             raise ValueError(f"--{name.replace('_', '-')} must be >= {1 if name == 'frame_every' else 0}")
     out = Path(args.out)
     check_out_folder(out, args.resume)
+    check_output_size(args, scene, out)
+    with output_root(out):  # every write below: atomic, never through a link out of --out
+        return _simulate(args, scene, tensorboard_default, out)
+
+
+def _simulate(args, scene, tensorboard_default: bool, out: Path) -> int:
+    from ..io.recording import FrameRecorder
+    from ..run import RunRecord, load_run_checkpoint, run
+    from ..run.settings import run_settings, settings_differences
+
     sim = scene.simulator()
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     ckpt_path = out / "checkpoint.pt"
     state, record = scene.state, RunRecord()
+    settings_now = run_settings(scene)
     if args.resume:
         state, record, extra = load_run_checkpoint(ckpt_path, sim, device=args.device)
         if extra.get("scene") != scene.name or state.num_particles != scene.state.num_particles:
             raise ValueError(
                 f"--resume: {ckpt_path} holds scene {extra.get('scene')!r} with {state.num_particles} particles, "
                 f"but the command builds {scene.name!r} with {scene.state.num_particles}"
+            )
+        differ = settings_differences(extra.get("settings", settings_now), settings_now)
+        if differ:
+            raise ValueError(
+                f"--resume: {ckpt_path} was written with other settings than this command's "
+                f"(checkpoint -> now): {'; '.join(differ)}. Resume with the run's settings, or run without "
+                "--resume into a new --out folder"
             )
     start = state.step
     options = _recorder_options(args, out, tensorboard_default)
@@ -107,19 +156,24 @@ def cmd_simulate(args) -> int:
     recorder.settings(settings, ["final/density_error_mean", "final/max_speed", "final/particles_outside"])
     if not args.resume:
         recorder.frame(start, state, {})  # the initial condition (a resumed run wrote it before)
-    result = run(
-        sim,
-        state,
-        max(0, args.steps - start),
-        args.frame_every,
-        on_frame=[lambda f: recorder.frame(f.state.step, f.state, f.stacked, f.step_time_s)],
-        record=record,
-        checkpoint=ckpt_path if args.checkpoint_every else None,
-        checkpoint_every=args.checkpoint_every,
-        checkpoint_extra={"scene": scene.name},
-        progress=not args.quiet,
-        total_steps=args.steps,
-    )
+    try:
+        result = run(
+            sim,
+            state,
+            max(0, args.steps - start),
+            args.frame_every,
+            on_frame=[lambda f: recorder.frame(f.state.step, f.state, f.stacked, f.step_time_s)],
+            record=record,
+            checkpoint=ckpt_path if args.checkpoint_every else None,
+            checkpoint_every=args.checkpoint_every,
+            checkpoint_extra={"scene": scene.name, "settings": settings_now},
+            progress=not args.quiet,
+            total_steps=args.steps,
+        )
+    except Interrupted as exc:
+        if recorder.monitor is not None:
+            recorder.monitor.writer.close()  # flush the events written so far
+        raise Interrupted(_interrupt_message(args, out, exc), exc.step, exc.checkpoint_step) from None
     history = result.record.history
     final = history[-1] if history else {}
     animation = recorder.finish(

@@ -13,7 +13,9 @@ vorticity-level CFL and raises :class:`~torchsph.errors.SimulationDiverged`). Af
    state, the table capacities, the record and the hooks' states,
 4. advances the progress bar.
 
-A divergence ends the run with ``status="diverged"`` and the error; nothing after the last
+Ctrl-C raises :class:`~torchsph.errors.Interrupted` (a ``KeyboardInterrupt``) with the last
+complete frame's step and the last checkpoint's; every file written so far is complete (the
+writers are atomic). A divergence ends the run with ``status="diverged"`` and the error; nothing after the last
 good frame is recorded. A run that finished but needed help or lost its fluid ends with
 ``status="degraded"`` and one line per finding in ``RunResult.findings`` (:func:`assess`):
 particles projected back into the domain (they had passed a wall), a maximum density error
@@ -30,7 +32,7 @@ from pathlib import Path
 
 import torch
 
-from ..errors import SimulationDiverged
+from ..errors import Interrupted, SimulationDiverged
 from ..io.checkpoint import load_checkpoint, save_checkpoint
 from ..io.monitor import ProgressBar
 from ..simulator.simulator import Simulator
@@ -173,14 +175,54 @@ def save_run_checkpoint(path, state: ParticleState, sim: Simulator, record: RunR
     save_checkpoint(path, state, sim, payload)
 
 
+def _plain(value) -> bool:
+    """Whether ``value`` is JSON-like (numbers, strings, booleans, ``None``, lists and str-keyed dicts of them)."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return True
+    if isinstance(value, list | tuple):
+        return all(_plain(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _plain(v) for k, v in value.items())
+    return False
+
+
+#: History values the run reads back (:func:`assess`, :class:`RunRecord`): numbers when present.
+_NUMERIC = ("time", "wall_corrections", "density_error_max", "density_error_mean", "max_speed")
+
+
+def _frame_ok(h, last_step: int) -> bool:
+    """Whether a saved history entry is a frame the run can continue from."""
+    def number(v):
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    return (isinstance(h, dict) and _plain(h) and isinstance(h.get("step"), int) and not isinstance(h["step"], bool)
+            and 0 <= h["step"] <= last_step and all(number(h[k]) for k in _NUMERIC if k in h))  # fmt: skip
+
+
 def load_run_checkpoint(path, sim: Simulator, device=None) -> tuple[ParticleState, RunRecord, dict]:
     """``(state, record, extra)`` of a checkpoint written by :func:`run`; restores ``sim``'s
     capacities and its hooks' states."""
     state, extra = load_checkpoint(path, device=device, sim=sim)
-    record = RunRecord(history=list(extra.get("history", [])), totals=dict(extra.get("totals", RunRecord().totals)))
-    for hook, saved in zip(sim.state_hooks, extra.get("hooks", [])):
+    history, totals, hooks = extra.get("history", []), extra.get("totals", RunRecord().totals), extra.get("hooks", [])
+    if not isinstance(history, list) or not all(_frame_ok(h, state.step) for h in history):
+        raise ValueError(f"{path} is a corrupt checkpoint: history must be frames with steps in [0, {state.step}] "
+                         "and plain numbers")  # fmt: skip
+    for key in ("scene", "settings"):
+        if key in extra and not _plain(extra[key]):
+            raise ValueError(f"{path} is a corrupt checkpoint: extra.{key} must hold plain values")
+    if not isinstance(totals, dict) or not all(isinstance(totals.get(k), int | float) for k in RunRecord().totals):
+        raise ValueError(f"{path} is a corrupt checkpoint: totals must hold {sorted(RunRecord().totals)} numbers")
+    if not isinstance(hooks, list) or len(hooks) > len(sim.state_hooks):
+        raise ValueError(f"{path} is a corrupt checkpoint: it holds {len(hooks) if isinstance(hooks, list) else '?'} "
+                         f"hook states but the scene has {len(sim.state_hooks)} hooks (emitters, sinks)")  # fmt: skip
+    record = RunRecord(history=list(history), totals=dict(totals))
+    for i, (hook, saved) in enumerate(zip(sim.state_hooks, hooks)):
         if saved is not None:
-            hook.restore_checkpoint_state(saved)
+            try:
+                hook.restore_checkpoint_state(saved)
+            except (TypeError, ValueError, KeyError, IndexError, AttributeError, RuntimeError) as exc:
+                name = type(hook).__name__
+                raise ValueError(f"{path} is a corrupt checkpoint: hooks[{i}] ({name}): {exc!r}") from None
     return state, record, extra
 
 
@@ -224,7 +266,7 @@ def run(
     extra = dict(checkpoint_extra or {})
     bar = ProgressBar(total_steps or state.step + steps, start=state.step) if progress else None
     frames = 0
-    current = {"state": state, "t": time.perf_counter()}
+    current = {"state": state, "t": time.perf_counter(), "checkpoint": None}
     t0 = current["t"]
 
     def after_chunk(_done, st, stacked):
@@ -239,6 +281,7 @@ def run(
         frames += 1
         if checkpoint is not None and checkpoint_every and frames % checkpoint_every == 0:
             save_run_checkpoint(checkpoint, st, sim, record, extra)
+            current["checkpoint"] = st.step
         if bar is not None:
             bar.update(st.step, f"density_err={entry['density_error_mean']:.4f} max_speed={entry['max_speed']:.2f}")
         current["t"] = time.perf_counter()
@@ -248,6 +291,10 @@ def run(
         final = sim.run(state, steps, check_every=frame_every, callback=after_chunk)
     except SimulationDiverged as exc:  # raised by the checks, or by an on_frame callback
         status, error, exception, final = "diverged", str(exc), exc, current["state"]
+    except KeyboardInterrupt:
+        step, saved = current["state"].step, current["checkpoint"]
+        where = f"checkpoint at step {saved}" if saved is not None else "no checkpoint of this run"
+        raise Interrupted(f"stopped at step {step} (last complete frame); {where}", step, saved) from None
     if checkpoint is not None and status != "diverged":
         save_run_checkpoint(checkpoint, final, sim, record, extra)
     findings = [] if status == "diverged" else assess(record, final, degraded_density_error)
