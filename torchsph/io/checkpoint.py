@@ -110,13 +110,16 @@ def load_checkpoint(path, device=None, sim=None) -> tuple[ParticleState, dict]:
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
     try:
-        data = torch.load(path, map_location=device, weights_only=True)
+        # on the CPU first: the values are checked there (a meta or CUDA tensor cannot be read cheaply)
+        data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # unpickling errors come in many types
         raise ValueError(f"{path} is not a readable torchsph checkpoint: {exc}") from exc
     version = data.get("format_version") if isinstance(data, dict) else None
     if isinstance(version, bool) or not isinstance(version, int) or version != FORMAT_VERSION:
         raise ValueError(f"{path} is not a torchsph checkpoint of format version {FORMAT_VERSION}")
     fields = _checked_fields(path, data)
+    if device is not None:
+        fields = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in fields.items()}
     try:
         vort = decode_object(data.get("vorticity"))
         if vort is not None and device is not None and hasattr(vort, "to"):
