@@ -343,6 +343,11 @@ def _generate(spec: DatasetSpec, out: Path, device: str, quiet: bool, tensorboar
             write_json_atomic(out / "summary.json", summary)
 
         _together(dist, finish if dist.rank == 0 else None)
+        # every rank reaches this point before any tears its gloo connections down (only on
+        # success: after a one-rank failure a barrier could wait forever): a rank destroying the
+        # group while its peer was still closing the last collective aborted once in CI
+        # ("terminate called without an active exception")
+        dist.barrier()
         return summary if dist.rank == 0 else None
     finally:
         dist.close()
