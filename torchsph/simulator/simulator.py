@@ -322,9 +322,16 @@ class Simulator(nn.Module):
                     f"{int(out.sum())} particles start outside the domain {lo.tolist()}..{hi.tolist()} (e.g. {idx})"
                 )
 
+    _MAX_FIT_ROUNDS = 8  # the search reports the sizes it needed, so one or two resizes suffice
+
     def fit_capacities(self, state: ParticleState, headroom: float = 1.5) -> None:
-        """Size the neighbour tables for ``state`` (synchronises; call outside the step)."""
-        while True:
+        """Size the neighbour tables for ``state`` (synchronises; call outside the step).
+
+        Raises :class:`NeighborOverflow` when the tables still overflow after they were grown to
+        what the search asked for: a bounded loop, so a state no size can hold fails instead of
+        spinning.
+        """
+        for _ in range(self._MAX_FIT_ROUNDS):
             fluid, solid = self._tables(state)
             needs = {
                 "fluid_neighbors_max": fluid.max_count(),
@@ -336,6 +343,10 @@ class Simulator(nn.Module):
             self._grow(needs, overflow, headroom)
             if not overflow:
                 break
+        else:
+            raise NeighborOverflow(
+                f"neighbour search still overflows after {self._MAX_FIT_ROUNDS} resizes of its tables"
+            )
         if self.vorticity is not None:
             self.vorticity.fit_capacities(self.vorticity.occupied_counts(state))
 
