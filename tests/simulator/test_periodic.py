@@ -83,6 +83,37 @@ def test_taylor_green_follows_the_analytic_decay_for_0p1_s():
     assert float(p.min()) < 0 < float(p.max()) and abs(float(p.mean())) < 1e-3 * float(p.abs().max())
 
 
+@pytest.mark.slow
+def test_taylor_green_converges_with_resolution():
+    """20 x 20, 40 x 40 and 80 x 80 particles (float64, no shifting) to t = 0.04 s at the same CFL
+    number (dt = 4, 2, 1 ms). Measured: the L2 error of the pressure field against the analytic
+    ``p = -rho U^2 / 4 (cos 2kx + cos 2ky) exp(-4 nu k^2 t)`` is 21.4 %, 9.7 %, 6.2 % (5.6 % at
+    160 x 160: it levels off), and the Taylor-Green mode amplitude is above the analytic by
+    0.244 %, 0.159 %, 0.138 %. Tolerances: each pressure error at most 0.75 x the coarser
+    one's, the finest under 8 %; the amplitude error falls at each refinement and stays under
+    0.3 %. A pressure force 10 % too strong (``PCISPHPressure._pressure_acceleration`` times
+    1.1, tried) fails them: the errors become 11.5 %, 5.0 %, 4.5 %, no longer converging.
+    """
+    pressure_error, amplitude_error = [], []
+    for n in (20, 40, 80):
+        scene = make_scene("taylor_green", particles=n, dt=0.08 / n, particle_shifting=0.0, dtype=torch.float64)
+        sim = scene.simulator()
+        state, e0 = scene.state, kinetic_energy(scene.state)
+        for _ in range(round(0.04 / scene.config.dt)):
+            before, (state, diag) = state, sim(state)
+        _, amplitude = taylor_green_errors(scene, state, e0)
+        t, nu, k = before.step * scene.config.dt, scene.config.viscosity, 2 * math.pi  # the pressure's step
+        kx = k * before.positions.double()
+        analytic = -1000.0 / 4 * (torch.cos(2 * kx[:, 0]) + torch.cos(2 * kx[:, 1])) * math.exp(-4 * nu * k * k * t)
+        p = diag.pressure - diag.pressure.mean()
+        pressure_error.append(float((p - analytic).norm() / analytic.norm()))
+        amplitude_error.append(abs(amplitude - 1))
+    assert pressure_error[1] < 0.75 * pressure_error[0] and pressure_error[2] < 0.75 * pressure_error[1], pressure_error
+    assert pressure_error[2] < 0.08, pressure_error
+    assert amplitude_error[0] > amplitude_error[1] > amplitude_error[2], amplitude_error
+    assert amplitude_error[0] < 0.003, amplitude_error
+
+
 def taylor_green_errors(scene, state, e0: float) -> tuple[float, float]:
     """``(E / E_analytic, mode amplitude / analytic)`` of a Taylor-Green ``state`` at its
     ``state.step`` (box side 1 m, ``k = 2 pi``; ``e0`` the initial kinetic energy)."""

@@ -9,21 +9,24 @@ import torch
 import torchsph
 from torchsph.scene.builtin import hydrostatic_column
 
+COLUMN_HEIGHT = 0.6  # m: the hydrostatic column is nx x 2 nx particles at spacing 0.6 / (2 nx)
 
-def _settled_column():
-    """The 2D column of the hydrostatic tests after 300 steps, with 50 more steps measured:
-    ``(scene, per-step density errors, per-step iterations, {depth: mean p / (rho0 g depth)})``."""
-    spacing, nx, ny = 0.025, 12, 24
+
+def _settled_column(nx: int = 12):
+    """The 2D column of the hydrostatic tests (``nx`` x ``2 nx`` particles, 0.6 m high) after 300
+    steps, with 50 more steps measured: ``(scene, per-step density errors, per-step iterations,
+    {depth: mean p / (rho0 g depth)})``, the mean over the particles within one spacing of each depth."""
+    ny = 2 * nx
+    spacing = COLUMN_HEIGHT / ny
     sc = hydrostatic_column(dim=2, particles=(nx, ny), spacing=spacing, pressure_tolerance=0.002, viscosity=0.05)
     sim = sc.simulator()
     state = sim.run(sc.state, 300, check_every=50)
-    height = ny * spacing
     ratios, errors, iterations = {}, [], []
     for _ in range(50):
         new, diag = sim(state)
         errors.append(float(diag.density_error_mean))
         iterations.append(int(diag.pressure_iterations))
-        depth = height - state.positions[:, 1]
+        depth = COLUMN_HEIGHT - state.positions[:, 1]
         for d0 in (0.2, 0.3, 0.4, 0.5, 0.55, 0.5875):
             sel = (depth - d0).abs() < spacing
             ratios.setdefault(d0, []).append(float(diag.pressure[sel].mean()) / (1000.0 * 9.81 * d0))
@@ -34,10 +37,10 @@ def _settled_column():
 _COLUMN = {}
 
 
-def settled_column():
-    if not _COLUMN:
-        _COLUMN["result"] = _settled_column()
-    return _COLUMN["result"]
+def settled_column(nx: int = 12):
+    if nx not in _COLUMN:
+        _COLUMN[nx] = _settled_column(nx)
+    return _COLUMN[nx]
 
 
 def test_hydrostatic_column_pressure_and_density():
@@ -70,6 +73,25 @@ def test_hydrostatic_column_pressure_and_density():
 def test_hydrostatic_pressure_of_the_bottom_row():
     *_, ratios = settled_column()
     assert abs(ratios[0.5875] - 1.0) < 0.1, ratios[0.5875]
+
+
+@pytest.mark.slow
+def test_hydrostatic_pressure_converges_with_resolution():
+    """The same 0.6 m column at 6 x 12, 12 x 24 and 24 x 48 particles (spacing 50, 25, 12.5 mm):
+    the worst error of the mean pressure at depths 0.2-0.5 m against rho g depth. Measured:
+    10.4 %, 3.8 %, 3.7 % (at 0.4, 0.5 and 0.5 m). It falls by 2.7x from the coarsest column and
+    then stays near 4 %: the error left at the finer two is not a resolution error (the bottom
+    corner particles of this column carry spikes of up to 21 rho g H every 16 steps, issue 15's
+    corner question). Tolerances: the middle column at most half the coarse one's error, the
+    finest no worse than 5 %. A pressure force 10 % too strong (``PCISPHPressure.
+    _pressure_acceleration`` times 1.1, tried) fails them: 6.4 % at 6 x 12 and 7.2 % at 12 x 24.
+    """
+    worst = {}
+    for nx in (6, 12, 24):
+        *_, ratios = settled_column(nx)
+        worst[nx] = max(abs(ratios[d0] - 1.0) for d0 in (0.2, 0.3, 0.4, 0.5))
+    assert worst[12] < 0.5 * worst[6], worst
+    assert worst[24] < 0.05 and worst[12] < 0.05, worst
 
 
 # Martin & Moyce (1952), Phil. Trans. R. Soc. Lond. A 244:312-324, Fig. 3, column of
