@@ -2,8 +2,8 @@
 
 import pytest
 import torch
+from sync_detector import SyncDetector
 from torch.func import functional_call
-from torch.utils._python_dispatch import TorchDispatchMode
 
 import torchsph
 from torchsph.scene.builtin import hydrostatic_column
@@ -36,24 +36,6 @@ def test_gradcheck_full_step_positions_velocities_viscosity():
     v = state.velocities.clone().requires_grad_()
     nu = torch.tensor(0.05, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(step, (x, v, nu), eps=1e-6, atol=1e-5, rtol=1e-4)
-
-
-class SyncDetector(TorchDispatchMode):
-    """Records ATen ops that copy a tensor value to the host (what .item()/bool() do), and
-    tensors made from Python data (``torch.tensor(...)``: ``lift_fresh``), which on a GPU
-    are host-to-device copies that synchronise the stream and cannot be graph-captured."""
-
-    SYNC_OPS = {"_local_scalar_dense", "is_nonzero", "equal", "nonzero", "item", "lift_fresh", "lift_fresh_copy"}
-
-    def __init__(self):
-        super().__init__()
-        self.syncs = []
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        name = func.overloadpacket.__name__
-        if name in self.SYNC_OPS:
-            self.syncs.append(name)
-        return func(*args, **(kwargs or {}))
 
 
 @pytest.mark.parametrize("dim", [2, 3])

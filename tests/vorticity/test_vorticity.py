@@ -555,7 +555,7 @@ def test_gradcheck_of_the_vorticity_force(dim, form, step):
 
 
 def test_vorticity_steps_make_no_host_synchronisation():
-    from test_simulator import SyncDetector
+    from sync_detector import SyncDetector
 
     scene = _small_scene(dim=3)
     sim = scene.simulator()
