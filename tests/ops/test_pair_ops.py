@@ -111,6 +111,10 @@ def _sums(x, v, table, box, xb, btable):
         "pressure_boundary": bound(pairsum.pressure_sum, v["q"], v["mb"]),
         "shifting": fluid(pairsum.concentration_gradient_sum, v["vol"], w_dx, 0.2, 4),
         "shifting_n3": fluid(pairsum.concentration_gradient_sum, v["vol"], 2 * w_dx, 0.7, 3),
+        "field_gradient": fluid(pairsum.gradient_outer_sum, v["vol"], v["v"]),
+        "weighted_displacement": fluid(lambda p, w: torch.cat(
+            [(s := pairsum.weighted_displacement_sum(p, w))[0], s[1][:, None]], 1), v["vol"]),
+        "kernel_gradient": fluid(pairsum.kernel_gradient_sum, v["vol"]),
     }
 
 
@@ -129,6 +133,9 @@ INPUTS = {
     "pressure_boundary": ("x", "q"),
     "shifting": ("x", "vol"),
     "shifting_n3": ("x", "vol"),
+    "field_gradient": ("x", "vol", "v"),
+    "weighted_displacement": ("x", "vol"),
+    "kernel_gradient": ("x", "vol"),
 }
 SCENES = ["3d", "2d-periodic", "3d-periodic-y"]
 
@@ -178,6 +185,9 @@ def test_fused_path_builds_no_pair_tensor(compiled, device):
     pairsum.pressure_sum(fluid, values["q"], values["mass"], values["q"])
     pairsum.viscosity_sum(fluid, values["v"], values["vol"])
     pairsum.concentration_gradient_sum(fluid, values["vol"], 1.0, 0.2, 4)
+    pairsum.gradient_outer_sum(fluid, values["vol"], values["v"])
+    pairsum.weighted_displacement_sum(fluid, values["vol"])
+    pairsum.kernel_gradient_sum(fluid, values["vol"])
     bound = pair_geometry(x, xb, btable, H, box)
     pairsum.density_sum(bound, values["mb"], spiky_from_squared)
     pairsum.pressure_sum(bound, values["q"], values["mb"])
@@ -279,6 +289,12 @@ def _op_cases(device):
         (fused.pressure_boundary_backward, (v["v"], x, xb, bi, bc, v["mb"], v["q"], H, cs, per)),
         (fused.density_boundary_backward, (v["q"], x, xb, bi, bc, v["mb"], H, 0, cs, per)),
         (fused.concentration_gradient_backward, (v["v"], x, i, c, v["vol"], H, cs, 7.0, 0.2, 4, per)),
+        (fused.field_gradient, (rg(x), i, c, rg(v["vol"]), rg(v["v"]), H, cs, per)),
+        (fused.field_gradient_backward, (torch.randn(len(x), 3, 3, dtype=x.dtype, device=x.device), x, i, c,
+                                         v["vol"], v["v"], H, cs, per)),
+        (fused.weighted_displacement, (rg(x), i, c, rg(v["vol"]), per)),
+        (fused.weighted_displacement_backward, (torch.randn(len(x), 4, dtype=x.dtype, device=x.device), x, i, c,
+                                                v["vol"], per)),
     ]
 
 

@@ -46,6 +46,7 @@ from . import backends
 
 # Op codes of sph_kernels.h.
 DENSITY_FLUID, DENSITY_BOUNDARY, VISCOSITY, PRESSURE_FLUID, PRESSURE_BOUNDARY, SHIFTING = 0, 1, 2, 3, 4, 5
+FIELD_GRADIENT, WEIGHTED_DISPLACEMENT = 6, 7
 BACKWARD = 10
 #: Density kernels by code: the spiky value from squared distances, and poly6.
 DENSITY_KERNEL_CODES = {"spiky": 0, "poly6": 1}
@@ -102,7 +103,8 @@ class _PairOp:
     Every op takes ``(x, [x_boundary], index, count, *values, *scalars, periods)``;
     ``values`` are per-source (or per-query) tensors passed to the kernel under ``keys``;
     ``params(**scalars)`` builds the kernel's parameter list; the output is ``(N,)``
-    (``"scalar"``) or ``(N, dim)`` (``"vec"``); ``grads`` names the inputs the backward op
+    (``"scalar"``), ``(N, dim)`` (``"vec"``), ``(N, dim, dim)`` (``"mat"``) or ``(N, dim + 1)``
+    (``"vec+1"``); ``grads`` names the inputs the backward op
     returns gradients for, in the kernel's output order; the boundary ops' ``x_boundary``
     and the values not in ``grads`` are static (no gradient).
     """
@@ -132,7 +134,7 @@ class _PairOp:
 
     def launch(self, args: dict, grad: Tensor | None = None) -> list[Tensor]:
         values = {k: args[n] for n, k in zip(self.values, self.keys)}
-        params = self.params(args["h"], **{n: args[n] for n, _ in self.scalars if n != "h"})
+        params = self.params(**{n: args[n] for n, _ in self.scalars})
         sources = args["x_boundary"] if self.boundary else args["x"]
         code = self.code + (BACKWARD if grad is not None else 0)
         return _launch(code, args["x"], sources, args["index"], args["count"], params, args["periods"], g=grad,
@@ -140,7 +142,9 @@ class _PairOp:
 
 
 def _shape(x: Tensor, kind: str) -> Tensor:
-    return x.new_empty(x.shape if kind == "vec" else x.shape[:1])
+    n, dim = x.shape
+    shapes = {"scalar": (n,), "vec": (n, dim), "mat": (n, dim, dim), "vec+1": (n, dim + 1)}
+    return x.new_empty(shapes[kind])
 
 
 def _register(spec: _PairOp):
@@ -292,4 +296,32 @@ concentration_gradient, concentration_gradient_backward = _register(_PairOp(
     grad_volume (N,))``.
     """,
     check=_check_tensile_exponent,
+))  # fmt: skip
+
+field_gradient, field_gradient_backward = _register(_PairOp(
+    "field_gradient", FIELD_GRADIENT, False, ("weight", "field"), ("vol", "v"), _SPIKY_SCALARS, _spiky_params,
+    "mat", ("x", "field", "weight"),
+    """``(N, dim, dim)`` ``G_i[a, c] = sum_j w_j grad_i W_ij[a] (f_j - f_i)[c]`` (spiky gradient), sources = queries.
+
+    The SPH gradient of a field with ``dim`` components (with ``w = V = m / rho`` and ``f = v``
+    the velocity gradient ``d v_c / d x_a``, unit 1/s, whose antisymmetric part is the SPH curl).
+    ``field_gradient(x, index, count, weight, field, h, c_spiky, periods)``. ``weight``: ``(N,)``
+    per-particle weights (volumes, m^dim); ``field``: ``(N, dim)``; ``c_spiky``:
+    ``spiky_constant``. Differentiable in ``x``, ``field`` and ``weight``;
+    ``field_gradient_backward(grad, ...)`` gives ``(grad_x (N, dim), grad_field (N, dim),
+    grad_weight (N,))``.
+    """,
+))  # fmt: skip
+
+weighted_displacement, weighted_displacement_backward = _register(_PairOp(
+    "weighted_displacement", WEIGHTED_DISPLACEMENT, False, ("weight",), ("vol",), (), lambda: _params(0.0),
+    "vec+1", ("x", "weight"),
+    """``(N, dim + 1)``: ``[sum_j w_j x_ij, sum_j w_j]`` over each row of the table (no kernel), sources = queries.
+
+    ``x_ij = x_i - x_j`` in m (minimum image on periodic axes); the last column is the sum of
+    the weights. The vorticity confinement's location vector points along
+    ``-sum_j w_j x_ij / sum_j w_j`` with ``w = |omega|``. ``weighted_displacement(x, index,
+    count, weight, periods)``; ``weight``: ``(N,)``. Differentiable in ``x`` and ``weight``;
+    ``weighted_displacement_backward(grad, ...)`` gives ``(grad_x (N, dim), grad_weight (N,))``.
+    """,
 ))  # fmt: skip

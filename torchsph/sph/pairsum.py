@@ -12,8 +12,9 @@ them. Otherwise the pure-torch reference below runs: it gathers per-source value
 ``(N, K)`` slots and reads the pair geometry (displacements, distances, spiky gradients)
 that the :class:`PairGeometry` computes once and shares between the sums of a step. The
 reference is the oracle of the fused ops' tests and the fallback
-(``TORCHSPH_NEIGHBOR_BACKEND=torch``). Fused so far: the density, viscosity, pressure and
-concentration-gradient sums; the vorticity sums run the reference.
+(``TORCHSPH_NEIGHBOR_BACKEND=torch``). Fused: every sum below over fluid pairs (queries =
+sources) and the density and pressure sums over boundary pairs; the gradient moment (used
+only by the corrected velocity gradient) runs the reference.
 
 * :func:`density_sum` -- ``sum_j m_j W(r_ij)`` (:class:`~torchsph.sph.density.SPHDensity`);
 * :func:`viscosity_sum` -- ``sum_j V_j (v_j - v_i) lap W(r_ij)`` (:class:`~torchsph.sph.forces.Viscosity`);
@@ -208,7 +209,15 @@ def gradient_outer_sum(pairs: PairGeometry, weight: torch.Tensor, values: torch.
     Args:
         weight: ``(Ns,)`` per-source weights (volumes ``V_j`` for an SPH gradient).
         values: ``(N, c)`` the field ``f`` at the particles (queries are the sources).
+
+    Fused (``torchsph::field_gradient``) for fluid pairs and a field of ``c = dim`` components.
     """
+    if _is_fluid(pairs) and values.dim() == 2 and values.shape[1] == pairs.dim and fused_available(
+        pairs, weight, values
+    ):
+        t = pairs.table
+        c = spiky_constant(pairs.h, pairs.dim)
+        return fused.field_gradient(pairs.x_query, t.index, t.count, weight, values, pairs.h, c, _periods(pairs))
     wg = _gather(pairs, weight)[..., None] * pairs.grad_w  # (N, K, dim)
     df = _gather(pairs, values) - values[:, None, :]
     return (wg[..., :, None] * df[..., None, :]).sum(1)
@@ -226,12 +235,27 @@ def gradient_moment_sum(pairs: PairGeometry, weight: torch.Tensor) -> torch.Tens
 def weighted_displacement_sum(pairs: PairGeometry, weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(sum_j w_j x_ij (N, dim), sum_j w_j (N,))`` with ``x_ij = x_i - x_j`` in m.
 
-    ``weight``: ``(Ns,)`` per-source weights.
+    ``weight``: ``(Ns,)`` per-source weights. Fused (``torchsph::weighted_displacement``) for
+    fluid pairs.
     """
+    if _is_fluid(pairs) and fused_available(pairs, weight):
+        t = pairs.table
+        both = fused.weighted_displacement(pairs.x_query, t.index, t.count, weight, _periods(pairs))
+        return both[:, :-1], both[:, -1]
     w = _gather(pairs, weight)
     return (w[..., None] * pairs.x_ij).sum(1), w.sum(1)
 
 
 def kernel_gradient_sum(pairs: PairGeometry, weight: torch.Tensor) -> torch.Tensor:
-    """``(N, dim)`` ``sum_j w_j grad_i W_ij``; ``weight``: ``(Ns,)`` per-source weights."""
+    """``(N, dim)`` ``sum_j w_j grad_i W_ij``; ``weight``: ``(Ns,)`` per-source weights.
+
+    Fused for fluid pairs, as ``torchsph::concentration_gradient`` without the anti-clumping
+    term (``R = 0``, ``n = 0``: the weight is ``w_j`` alone).
+    """
+    if _is_fluid(pairs) and fused_available(pairs, weight):
+        t = pairs.table
+        c = spiky_constant(pairs.h, pairs.dim)
+        return fused.concentration_gradient(
+            pairs.x_query, t.index, t.count, weight, pairs.h, c, 1.0, 0.0, 0, _periods(pairs)
+        )
     return (_gather(pairs, weight)[..., None] * pairs.grad_w).sum(1)

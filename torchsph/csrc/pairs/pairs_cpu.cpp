@@ -18,7 +18,7 @@
 #include <thread>
 #include <vector>
 
-#include "pairs/sph_kernels.h"
+#include "pairs/pair_call.h"
 
 namespace {
 
@@ -37,94 +37,31 @@ void parallel_rows(int64_t n, int64_t grain, const F& fn) {
   for (auto& th : pool) th.join();
 }
 
-at::Tensor checked(const c10::optional<at::Tensor>& t, const at::Tensor& like, const char* name, int64_t rows,
-                   int64_t cols) {
-  if (!t.has_value() || !t->defined()) return at::Tensor();
-  TORCH_CHECK(t->device() == like.device(), name, " must be on ", like.device());
-  TORCH_CHECK(t->scalar_type() == like.scalar_type(), name, " must have dtype ", like.scalar_type());
-  TORCH_CHECK(t->size(0) == rows && (cols == 0 ? t->dim() == 1 : (t->dim() == 2 && t->size(1) == cols)), name,
-              " has the wrong shape");
-  return t->contiguous();
-}
-
 }  // namespace
 
 // Runs op `op` (torchsph_pairs::Op). Inputs as in torchsph/ops/pairs.py: xq (N, D), xs (Ns, D),
-// index (N, K) int64, count (N,) int64; optional m (Ns,), q (N,), v (N, D), vol (N,), g (N,) or
-// (N, D). params: [h, h^2, c_density, c_spiky, c_visc, kernel, w_dx, tensile_r, tensile_n];
+// index (N, K) int64, count (N,) int64; optional m (Ns,), q (N,), v (N, D), vol (N,), g (the
+// shape of the forward op's output, for backward ops). params: [h, h^2, c_density, c_spiky, c_visc, kernel, w_dx, tensile_r, tensile_n];
 // periods: D floats (0 = open axis). Returns the op's outputs (see output_kinds).
-std::vector<at::Tensor> pair_sum_cpu(int64_t op, const at::Tensor& xq_in, const at::Tensor& xs_in,
-                                     const at::Tensor& index_in, const at::Tensor& count_in,
-                                     const c10::optional<at::Tensor>& m_in, const c10::optional<at::Tensor>& q_in,
-                                     const c10::optional<at::Tensor>& v_in, const c10::optional<at::Tensor>& vol_in,
-                                     const c10::optional<at::Tensor>& g_in, at::ArrayRef<double> params,
-                                     at::ArrayRef<double> periods) {
-  int kinds[3];
-  TORCH_CHECK(torchsph_pairs::output_kinds(static_cast<int>(op), kinds), "pair_sum_cpu: unknown op ", op);
-  TORCH_CHECK(xq_in.device().is_cpu(), "pair_sum_cpu: tensors must be on the CPU");
-  TORCH_CHECK(xq_in.dim() == 2 && (xq_in.size(1) == 2 || xq_in.size(1) == 3), "positions must be (N, 2) or (N, 3)");
-  TORCH_CHECK(xs_in.dim() == 2 && xs_in.size(1) == xq_in.size(1), "source positions must be (Ns, dim)");
-  TORCH_CHECK(xq_in.scalar_type() == at::kFloat || xq_in.scalar_type() == at::kDouble, "float32 or float64 only");
-  TORCH_CHECK(xs_in.scalar_type() == xq_in.scalar_type(), "source positions must have the query dtype");
-  TORCH_CHECK(index_in.scalar_type() == at::kLong && count_in.scalar_type() == at::kLong, "index/count: int64");
-  const int64_t n = xq_in.size(0), dim = xq_in.size(1), ns = xs_in.size(0);
-  TORCH_CHECK(index_in.dim() == 2 && index_in.size(0) == n && count_in.dim() == 1 && count_in.size(0) == n,
-              "index must be (N, K) and count (N,)");
-  TORCH_CHECK(params.size() == 9, "params must have 9 entries");
-  TORCH_CHECK(static_cast<int64_t>(periods.size()) == dim, "periods must have dim entries");
-  const bool grad_vec = op == torchsph_pairs::kViscosityBackward || op == torchsph_pairs::kPressureFluidBackward ||
-                        op == torchsph_pairs::kPressureBoundaryBackward || op == torchsph_pairs::kShiftingBackward;
-  auto xq = xq_in.contiguous(), xs = xs_in.contiguous(), index = index_in.contiguous(), count = count_in.contiguous();
-  auto m = checked(m_in, xq, "mass", ns, 0), q = checked(q_in, xq, "q", n, 0);
-  auto v = checked(v_in, xq, "velocity", n, dim), vol = checked(vol_in, xq, "volume", n, 0);
-  auto g = checked(g_in, xq, "grad", n, grad_vec ? dim : 0);
-
-  std::vector<at::Tensor> outs;
-  for (int k = 0; k < 3; ++k) {
-    if (kinds[k] == 1) outs.push_back(at::empty({n}, xq.options()));
-    if (kinds[k] == 2) outs.push_back(at::empty({n, dim}, xq.options()));
-  }
-  AT_DISPATCH_FLOATING_TYPES(xq.scalar_type(), "pair_sum_cpu", [&] {
-    using T = scalar_t;
-    Args<T> a;
-    a.xq = xq.data_ptr<T>();
-    a.xs = xs.data_ptr<T>();
-    a.index = index.data_ptr<int64_t>();
-    a.count = count.data_ptr<int64_t>();
-    a.n = n;
-    a.K = index.size(1);
-    a.ns = ns;
-    a.h = static_cast<T>(params[0]);
-    a.h2 = static_cast<T>(params[1]);
-    a.c_density = static_cast<T>(params[2]);
-    a.c_spiky = static_cast<T>(params[3]);
-    a.c_visc = static_cast<T>(params[4]);
-    a.kernel = static_cast<int>(params[5]);
-    a.w_dx = static_cast<T>(params[6]);
-    a.tensile_r = static_cast<T>(params[7]);
-    a.tensile_n = static_cast<int>(params[8]);
-    for (int64_t c = 0; c < dim; ++c) {
-      a.len[c] = static_cast<T>(periods[c]);
-      a.half[c] = static_cast<T>(0.5 * periods[c]);
-    }
-    a.m = m.defined() ? m.data_ptr<T>() : nullptr;
-    a.q = q.defined() ? q.data_ptr<T>() : nullptr;
-    a.v = v.defined() ? v.data_ptr<T>() : nullptr;
-    a.vol = vol.defined() ? vol.data_ptr<T>() : nullptr;
-    a.g = g.defined() ? g.data_ptr<T>() : nullptr;
-    a.out0 = outs.size() > 0 ? outs[0].data_ptr<T>() : nullptr;
-    a.out1 = outs.size() > 1 ? outs[1].data_ptr<T>() : nullptr;
-    a.out2 = outs.size() > 2 ? outs[2].data_ptr<T>() : nullptr;
-    const int o = static_cast<int>(op);
-    parallel_rows(n, 2048, [&](int64_t b, int64_t e) {
-      if (dim == 2) {
-        for (int64_t i = b; i < e; ++i) torchsph_pairs::run_row<T, 2>(o, a, i);
+std::vector<at::Tensor> pair_sum_cpu(int64_t op, const at::Tensor& xq, const at::Tensor& xs, const at::Tensor& index,
+                                     const at::Tensor& count, const c10::optional<at::Tensor>& m,
+                                     const c10::optional<at::Tensor>& q, const c10::optional<at::Tensor>& v,
+                                     const c10::optional<at::Tensor>& vol, const c10::optional<at::Tensor>& g,
+                                     at::ArrayRef<double> params, at::ArrayRef<double> periods) {
+  TORCH_CHECK(xq.device().is_cpu(), "pair_sum_cpu: tensors must be on the CPU");
+  const auto call =
+      torchsph_pairs::prepare_call("pair_sum_cpu", op, xq, xs, index, count, m, q, v, vol, g, params, periods);
+  AT_DISPATCH_FLOATING_TYPES(call.xq.scalar_type(), "pair_sum_cpu", [&] {
+    const auto a = torchsph_pairs::make_args<scalar_t>(call, params, periods);
+    parallel_rows(call.n, 2048, [&](int64_t b, int64_t e) {
+      if (call.dim == 2) {
+        for (int64_t i = b; i < e; ++i) torchsph_pairs::run_row<scalar_t, 2>(call.op, a, i);
       } else {
-        for (int64_t i = b; i < e; ++i) torchsph_pairs::run_row<T, 3>(o, a, i);
+        for (int64_t i = b; i < e; ++i) torchsph_pairs::run_row<scalar_t, 3>(call.op, a, i);
       }
     });
   });
-  return outs;
+  return call.outs;
 }
 
 // The library namespace is the extension's name (unique per build and instruction set), so

@@ -41,12 +41,17 @@ enum Op : int {
   kPressureFluid = 3,
   kPressureBoundary = 4,
   kShifting = 5,
+  kFieldGradient = 6,
+  kWeightedDisplacement = 7,
+  kBackward = 10,  // a backward op's code is its forward op's plus kBackward
   kDensityFluidBackward = 10,
   kDensityBoundaryBackward = 11,
   kViscosityBackward = 12,
   kPressureFluidBackward = 13,
   kPressureBoundaryBackward = 14,
   kShiftingBackward = 15,
+  kFieldGradientBackward = 16,
+  kWeightedDisplacementBackward = 17,
 };
 
 // Everything a row needs: geometry, parameters, per-particle inputs, outputs (raw
@@ -68,9 +73,9 @@ struct Args {
   T len[3] = {0, 0, 0}, half[3] = {0, 0, 0};  // periods (0 = open axis) and halves
   const T* m = nullptr;    // (Ns,) source masses, kg
   const T* q = nullptr;    // (N,) p / rho^2
-  const T* v = nullptr;    // (N, D) velocities
-  const T* vol = nullptr;  // (N,) volumes
-  const T* g = nullptr;    // grad of the output: (N,) or (N, D)
+  const T* v = nullptr;    // (N, D) velocities (the field of the field gradient)
+  const T* vol = nullptr;  // (N,) volumes (the weights of the field gradient and displacement)
+  const T* g = nullptr;    // grad of the forward output: (N,), (N, D), (N, D, D) or (N, D + 1)
   T* out0 = nullptr;
   T* out1 = nullptr;
   T* out2 = nullptr;
@@ -369,6 +374,112 @@ SPH_HD void shifting_backward_row(const Args<T>& a, int64_t i) {
   a.out1[i] = gvol;
 }
 
+// G_i[a][c] = sum_j w_j gradW_ij[a] (f_j - f_i)[c] (w = vol, f = v): the SPH gradient of a field.
+template <typename T, int D>
+SPH_HD void field_gradient_row(const Args<T>& a, int64_t i) {
+  T acc[D][D] = {};
+  for_neighbors(a, i, [&](int64_t j) {
+    T d[D], f, fr;
+    spiky_gradient(a, safe_r(displacement<T, D>(a, i, j, d)), f, fr);
+    if (f == 0) return;
+    const T s = a.vol[j] * f;
+#pragma unroll
+    for (int r = 0; r < D; ++r) {
+#pragma unroll
+      for (int c = 0; c < D; ++c) acc[r][c] += s * d[r] * (a.v[j * D + c] - a.v[i * D + c]);
+    }
+  });
+#pragma unroll
+  for (int r = 0; r < D; ++r) {
+#pragma unroll
+    for (int c = 0; c < D; ++c) a.out0[(i * D + r) * D + c] = acc[r][c];
+  }
+}
+
+// With the incoming gradient Gamma (N, D, D), B_ij[a][c] = w_j Gamma_i[a][c] + w_i Gamma_j[a][c]:
+// grad_f_i[c] = -sum_j gradW_ij[a] B_ij[a][c];  grad_w_i = sum_j gradW_ij[a] (f_j - f_i)[c] Gamma_j[a][c];
+// grad_x_i = sum_j H_ij u_ij with u_ij[a] = sum_c (f_j - f_i)[c] B_ij[a][c].
+// Outputs: out0 grad_x (N, D), out1 grad_f (N, D), out2 grad_w (N,).
+template <typename T, int D>
+SPH_HD void field_gradient_backward_row(const Args<T>& a, int64_t i) {
+  T gx[D] = {}, gf[D] = {};
+  T gw = 0;
+  const T wi = a.vol[i];
+  const T* gi = a.g + i * D * D;
+  for_neighbors(a, i, [&](int64_t j) {
+    T d[D], f, fr;
+    spiky_gradient(a, safe_r(displacement<T, D>(a, i, j, d)), f, fr);
+    if (f == 0 && fr == 0) return;
+    const T wj = a.vol[j];
+    const T* gj = a.g + j * D * D;
+    T df[D], u[D];
+#pragma unroll
+    for (int c = 0; c < D; ++c) df[c] = a.v[j * D + c] - a.v[i * D + c];
+    T du = 0;
+#pragma unroll
+    for (int r = 0; r < D; ++r) {
+      u[r] = 0;
+#pragma unroll
+      for (int c = 0; c < D; ++c) {
+        const T b = wj * gi[r * D + c] + wi * gj[r * D + c];
+        gf[c] -= f * d[r] * b;
+        gw += f * d[r] * df[c] * gj[r * D + c];
+        u[r] += df[c] * b;
+      }
+      du += d[r] * u[r];
+    }
+#pragma unroll
+    for (int r = 0; r < D; ++r) gx[r] += f * u[r] + fr * du * d[r];
+  });
+#pragma unroll
+  for (int c = 0; c < D; ++c) {
+    a.out0[i * D + c] = gx[c];
+    a.out1[i * D + c] = gf[c];
+  }
+  a.out2[i] = gw;
+}
+
+// out0 (N, D + 1): [sum_j w_j x_ij, sum_j w_j] over the whole row (no kernel; w = vol).
+template <typename T, int D>
+SPH_HD void weighted_displacement_row(const Args<T>& a, int64_t i) {
+  T acc[D + 1] = {};
+  for_neighbors(a, i, [&](int64_t j) {
+    T d[D];
+    displacement<T, D>(a, i, j, d);
+    const T w = a.vol[j];
+#pragma unroll
+    for (int c = 0; c < D; ++c) acc[c] += w * d[c];
+    acc[D] += w;
+  });
+#pragma unroll
+  for (int c = 0; c <= D; ++c) a.out0[i * (D + 1) + c] = acc[c];
+}
+
+// Gamma (N, D + 1) = [Gd, Gs]: grad_x_i = sum_j (w_j Gd_i - w_i Gd_j);
+// grad_w_i = sum_j (Gs_j - x_ij . Gd_j). Outputs: out0 grad_x (N, D), out1 grad_w (N,).
+template <typename T, int D>
+SPH_HD void weighted_displacement_backward_row(const Args<T>& a, int64_t i) {
+  T gx[D] = {};
+  T gw = 0;
+  const T wi = a.vol[i];
+  const T* gi = a.g + i * (D + 1);
+  for_neighbors(a, i, [&](int64_t j) {
+    T d[D];
+    displacement<T, D>(a, i, j, d);
+    const T wj = a.vol[j];
+    const T* gj = a.g + j * (D + 1);
+    gw += gj[D];
+#pragma unroll
+    for (int c = 0; c < D; ++c) {
+      gx[c] += wj * gi[c] - wi * gj[c];
+      gw -= d[c] * gj[c];
+    }
+  });
+#pragma unroll
+  for (int c = 0; c < D; ++c) a.out0[i * D + c] = gx[c];
+  a.out1[i] = gw;
+}
+
 // One row of op `op`.
 template <typename T, int D>
 SPH_HD void run_row(int op, const Args<T>& a, int64_t i) {
@@ -389,6 +500,12 @@ SPH_HD void run_row(int op, const Args<T>& a, int64_t i) {
     case kShifting:
       shifting_row<T, D>(a, i);
       break;
+    case kFieldGradient:
+      field_gradient_row<T, D>(a, i);
+      break;
+    case kWeightedDisplacement:
+      weighted_displacement_row<T, D>(a, i);
+      break;
     case kDensityFluidBackward:
       density_backward_row<T, D, true>(a, i);
       break;
@@ -407,13 +524,19 @@ SPH_HD void run_row(int op, const Args<T>& a, int64_t i) {
     case kShiftingBackward:
       shifting_backward_row<T, D>(a, i);
       break;
+    case kFieldGradientBackward:
+      field_gradient_backward_row<T, D>(a, i);
+      break;
+    case kWeightedDisplacementBackward:
+      weighted_displacement_backward_row<T, D>(a, i);
+      break;
     default:
       break;
   }
 }
 
 // Whether `op` is known, and the shapes of its outputs: for each of out0..out2, 0 = none,
-// 1 = (N,), 2 = (N, D).
+// 1 = (N,), 2 = (N, D), 3 = (N, D, D), 4 = (N, D + 1).
 inline bool output_kinds(int op, int kinds[3]) {
   kinds[0] = kinds[1] = kinds[2] = 0;
   switch (op) {
@@ -428,13 +551,21 @@ inline bool output_kinds(int op, int kinds[3]) {
     case kDensityBoundaryBackward:
       kinds[0] = 2;
       return true;
+    case kFieldGradient:
+      kinds[0] = 3;
+      return true;
+    case kWeightedDisplacement:
+      kinds[0] = 4;
+      return true;
     case kDensityFluidBackward:
     case kShiftingBackward:
     case kPressureBoundaryBackward:
+    case kWeightedDisplacementBackward:
       kinds[0] = 2;
       kinds[1] = 1;
       return true;
     case kViscosityBackward:
+    case kFieldGradientBackward:
       kinds[0] = 2;
       kinds[1] = 2;
       kinds[2] = 1;
