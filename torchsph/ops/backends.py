@@ -164,6 +164,9 @@ def backend_for(device: torch.device) -> str:
     return "compiled" if extension_for(torch.device(device)) is not None else "torch"
 
 
+# torch.compile treats the decision as a constant of the traced graph (it is one for the
+# process: the environment and the cached builds), so the step traces with fullgraph=True.
+@torch.compiler.assume_constant_result
 def resolve_backend(backend: str, device: torch.device) -> str:
     """``backend`` (one of :data:`BACKEND_CHOICES`) as what runs on ``device``.
 

@@ -149,10 +149,15 @@ class Simulator(nn.Module):
 
         Rebuilt (synchronising, outside the usual step) only when ``boundary_positions``
         was modified in place, replaced or moved; ``batched``: with the boundary scene ids.
+        Under ``torch.compile`` the table built by an eager call (``fit_capacities`` or a first
+        step) is used as it is: the traced step cannot compare data pointers, so a boundary
+        changed after the compilation needs a fresh ``torch.compile``.
         """
+        entry = self._boundary_cells_cache.get(batched)
+        if entry is not None and torch.compiler.is_compiling():
+            return entry[1]
         pos = self.boundary_positions
         key = (pos.data_ptr(), pos._version, pos.device, pos.dtype, tuple(pos.shape))
-        entry = self._boundary_cells_cache.get(batched)
         if entry is None or entry[0] != key:
             batch = self.boundary_batch if batched else None
             entry = (key, self.boundary_search.build_static(pos, source_batch=batch))
