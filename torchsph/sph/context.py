@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import torch
 
@@ -14,6 +13,26 @@ from ..state import ParticleState
 from .kernels import spiky_gradient
 
 __all__ = ["PairGeometry", "StepContext", "displacements", "pair_geometry", "squared_distances"]
+
+
+class _computed_once:
+    """``functools.cached_property`` without its lock: Python 3.11's cached_property takes an
+    ``RLock``, which ``torch.compile`` cannot trace, so a step on the reference sums would break
+    the graph. The value is stored in the instance's ``__dict__`` on first use (as there)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.__doc__ = fn.__doc__
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        value = self.fn(obj)
+        obj.__dict__[self.name] = value
+        return value
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -42,23 +61,23 @@ class PairGeometry:
     def dim(self) -> int:
         return self.x_query.shape[1]
 
-    @functools.cached_property
+    @_computed_once
     def x_ij(self) -> torch.Tensor:
         """``(N, K, dim)`` displacements ``x_i - x_j`` in m (minimum images; garbage on padding)."""
         return displacements(self.x_query, self.x_source, self.table, self.box)
 
-    @functools.cached_property
+    @_computed_once
     def r(self) -> torch.Tensor:
         """``(N, K)`` distances in m."""
         return safe_norm(self.x_ij)
 
-    @functools.cached_property
+    @_computed_once
     def grad_w(self) -> torch.Tensor:
         """``(N, K, dim)`` spiky-kernel gradients w.r.t. ``x_i`` (1/m^(dim+1)), zero on padding."""
         grad = spiky_gradient(self.x_ij, self.h, self.dim, r=self.r)
         return grad * self.table.mask[..., None].to(grad.dtype)
 
-    @functools.cached_property
+    @_computed_once
     def r2(self) -> torch.Tensor:
         """``(N, K)`` squared distances in m^2 (summed with ``sum(-1)``; kernels vanish at ``h``)."""
         return (self.x_ij * self.x_ij).sum(-1)
