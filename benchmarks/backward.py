@@ -15,6 +15,7 @@ loss ``sum |x|^2 + sum |v|^2`` of the last state:
 
     python benchmarks/backward.py --threads 2 --steps 20 --rounds 3
     python benchmarks/backward.py --threads 2 --steps 5 --rounds 0 --long 200
+    python benchmarks/backward.py --threads 2 --shrink     # tables sized to the scene's needs
 
 Timings need a quiet machine (nothing else running); the byte counts do not depend on it.
 """
@@ -32,11 +33,12 @@ from torchsph.ops import backends
 from torchsph.scene.builtin import dam_break
 
 
-def setup(particles=(17, 21, 17)):
-    """``(simulator, first state)`` of the benchmark scene, tables sized."""
+def setup(particles=(17, 21, 17), shrink: bool = False):
+    """``(simulator, first state)`` of the benchmark scene, tables sized (``shrink``: to 1.5 x
+    the first state's needs, below the default 64 slots; see ``Simulator.fit_capacities``)."""
     scene = dam_break(particles=particles)
     sim = scene.simulator()
-    sim.fit_capacities(scene.state)
+    sim.fit_capacities(scene.state, shrink=shrink)
     return sim, scene.state
 
 
@@ -94,12 +96,14 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=20, help="rollout length of the timing and byte counts")
     p.add_argument("--rounds", type=int, default=3, help="alternated timing rounds (0: skip the timing)")
     p.add_argument("--long", type=int, default=0, help="also backpropagate one rollout of this many steps")
+    p.add_argument("--shrink", action="store_true", help="tables sized to the first state (shrink=True)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    sim, state = setup()
+    sim, state = setup(shrink=args.shrink)
     n = state.positions.shape[0]
     fused = backends.backend_for(torch.device("cpu")) == "compiled"
-    print(f"dam break, {n} particles, {args.threads} threads, pair sums: {'fused' if fused else 'torch reference'}")
+    print(f"dam break, {n} particles, {args.threads} threads, pair sums: {'fused' if fused else 'torch reference'}, "
+          f"table slots: fluid {sim.fluid_search.capacity}, boundary {sim.boundary_search.capacity}")  # fmt: skip
 
     saved: dict = {}
     _, g = rollout(sim, state, args.steps, grad=True, saved=saved)

@@ -142,6 +142,31 @@ def test_neighbour_overflow_is_recovered_by_run():
     assert torch.allclose(out.positions, ref.positions, atol=1e-12)
 
 
+def test_fit_capacities_can_shrink_the_tables():
+    """``shrink=True`` sizes both tables to 1.5 x what the state needs, below the default 64 slots
+    (measured: 48 slots for 27 fluid neighbours, 32 for 19 boundary ones), and the steps give
+    what the larger tables give."""
+    sc = torchsph.dam_break(dim=3, particles=(6, 6, 6), spacing=0.05, tank=(0.6, 0.6, 0.6), dtype=torch.float64)
+    big, small = sc.simulator(), sc.simulator()
+    big.fit_capacities(sc.state)
+    small.fit_capacities(sc.state, shrink=True)
+    fluid, solid = small._tables(sc.state)
+    for search, table in ((small.fluid_search, fluid), (small.boundary_search, solid)):
+        need = int(table.max_count())
+        assert need < search.capacity <= 1.5 * need + 8 and search.capacity < 64
+    assert big.fluid_search.capacity == big.boundary_search.capacity == 64
+    a = b = sc.state
+    for _ in range(5):
+        (a, _), (b, db) = big(a), small(b)
+        assert not bool(db.neighbor_overflow)
+    torch.testing.assert_close(b.positions, a.positions, rtol=0, atol=1e-12)
+    caps = (small.fluid_search.capacity, small.boundary_search.capacity)
+    big.fit_capacities(b)  # the default grows only
+    small.fit_capacities(b)
+    assert big.fluid_search.capacity == big.boundary_search.capacity == 64
+    assert small.fluid_search.capacity >= caps[0] and small.boundary_search.capacity >= caps[1]
+
+
 def test_diagnostics_are_tensors_and_bench_fields():
     sc = torchsph.dam_break(dim=2, particles=(6, 8), spacing=0.05, tank=(0.8, 0.6))
     sim = sc.simulator()

@@ -329,14 +329,17 @@ class Simulator(nn.Module):
 
     _MAX_FIT_ROUNDS = 8  # the search reports the sizes it needed, so one or two resizes suffice
 
-    def fit_capacities(self, state: ParticleState, headroom: float = 1.5) -> None:
+    def fit_capacities(self, state: ParticleState, headroom: float = 1.5, shrink: bool = False) -> None:
         """Size the neighbour tables for ``state`` (synchronises; call outside the step).
 
-        Raises :class:`NeighborOverflow` when the tables still overflow after they were grown to
-        what the search asked for: a bounded loop, so a state no size can hold fails instead of
-        spinning.
+        The tables grow to ``headroom`` times what ``state`` needs; ``shrink=True`` also makes
+        them smaller when they are larger than that (for a differentiable rollout, whose saved
+        tables then take less memory; :meth:`run` grows them again on overflow, a plain loop of
+        ``sim(state)`` calls must watch ``neighbor_overflow``). Raises :class:`NeighborOverflow`
+        when the tables still overflow after they were grown to what the search asked for: a
+        bounded loop, so a state no size can hold fails instead of spinning.
         """
-        for _ in range(self._MAX_FIT_ROUNDS):
+        for round_ in range(self._MAX_FIT_ROUNDS):
             fluid, solid = self._tables(state)
             needs = {
                 "fluid_neighbors_max": fluid.max_count(),
@@ -345,7 +348,7 @@ class Simulator(nn.Module):
                 "boundary_candidates_max": fluid.max_count().new_zeros(()) if solid is None else solid.max_candidates,
             }
             overflow = bool(fluid.overflow) or (solid is not None and bool(solid.overflow))
-            self._grow(needs, overflow, headroom)
+            self._grow(needs, overflow, headroom, shrink=shrink and round_ == 0 and not overflow)
             if not overflow:
                 break
         else:
@@ -355,13 +358,14 @@ class Simulator(nn.Module):
         if self.vorticity is not None:
             self.vorticity.fit_capacities(self.vorticity.occupied_counts(state))
 
-    def _grow(self, needs: dict[str, torch.Tensor], overflow: bool, headroom: float = 1.5) -> None:
+    def _grow(self, needs: dict[str, torch.Tensor], overflow: bool, headroom: float = 1.5, shrink=False) -> None:
         changed = self.fluid_search.fit_needs(
-            int(needs["fluid_neighbors_max"].max()), int(needs["fluid_candidates_max"].max()), headroom
+            int(needs["fluid_neighbors_max"].max()), int(needs["fluid_candidates_max"].max()), headroom, shrink
         )
         if self.has_boundary:
             changed |= self.boundary_search.fit_needs(
-                int(needs["boundary_neighbors_max"].max()), int(needs["boundary_candidates_max"].max()), headroom
+                int(needs["boundary_neighbors_max"].max()), int(needs["boundary_candidates_max"].max()), headroom,
+                shrink,
             )
         if overflow and not changed:
             raise NeighborOverflow(

@@ -184,10 +184,17 @@ class NeighborSearch:
             table, query, self.capacity, self.candidate_capacity, self.backend, query_batch, query_active, self.box
         )
 
-    def fit_needs(self, need_k: int, need_c: int, headroom: float = 1.5) -> bool:
-        """Grow capacities to ``headroom`` times the needs (never shrink); True if changed."""
-        new_k = max(self.capacity, _round_up(int(need_k * headroom) + 1))
-        new_c = max(self.candidate_capacity, _round_up(int(need_c * headroom) + 1))
+    def fit_needs(self, need_k: int, need_c: int, headroom: float = 1.5, shrink: bool = False) -> bool:
+        """Grow capacities to ``headroom`` times the needs; True if changed.
+
+        ``shrink=True`` sets them to that size even when it is smaller than today's (the fused
+        kernels loop to each row's count, so spare slots cost memory, not work: a smaller table
+        is less to write and to keep for backward).
+        """
+        new_k = _round_up(int(need_k * headroom) + 1)
+        new_c = _round_up(int(need_c * headroom) + 1)
+        if not shrink:
+            new_k, new_c = max(self.capacity, new_k), max(self.candidate_capacity, new_c)
         changed = (new_k, new_c) != (self.capacity, self.candidate_capacity)
         self.capacity, self.candidate_capacity = new_k, new_c
         return changed
