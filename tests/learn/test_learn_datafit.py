@@ -90,3 +90,20 @@ def test_benchmark_spec_parses():
         assert init.positions.shape[1] == 2
     full = load_spec("datasets/water_drop_bench_2d.toml")
     assert full.split_sizes() == {"train": 8, "valid": 2, "test": 2} and full.frames == 150
+
+
+def test_benchmark_spec_drops_start_low_with_about_500_particles():
+    """Issue 13's acceptance asks for about 500 fluid particles; the benchmark drops start at
+    most 0.2 m above the floor and move downwards, so that most frames are impact and splash."""
+    from torchsph.data.families import sample_trajectory
+    from torchsph.data.spec import load_spec
+
+    spec = load_spec("datasets/water_drop_bench_2d.toml")
+    counts = []
+    for split, n in spec.split_sizes().items():
+        for i in range(n):
+            init = sample_trajectory(spec, split, i)
+            counts.append(init.positions.shape[0])
+            assert float(init.positions[:, 1].min()) <= 0.2
+            assert float(init.velocities[:, 1].max()) <= 0.0
+    assert 350 <= min(counts) and max(counts) <= 650 and 430 <= sum(counts) / len(counts) <= 570
