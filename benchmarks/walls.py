@@ -23,13 +23,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import time
 
 import torch
 
 import torchsph
-from torchsph.sph import pcisph
-from torchsph.sph.boundary import boundary_particles
+from torchsph.sph import context, kernels, pcisph
+from torchsph.sph.boundary import box_wall_points, boundary_particles
 from torchsph.sph.kernels import spiky
 from torchsph.sph.pairsum import pressure_sum
 
@@ -62,6 +63,63 @@ def extrapolated_wall_pressure(gravity, rest_density):
     return acceleration
 
 
+def cubic_spline(r2, h, dim):
+    """The cubic B-spline kernel (Monaghan 1992) with support ``h`` (SPlisHSPlasH's default), from
+    squared distances: ``s (6 q^3 - 6 q^2 + 1)`` for ``q = r / h <= 1/2``, ``2 s (1 - q)^3`` up to 1,
+    ``s = 8 / (pi h^3)`` (3D) or ``40 / (7 pi h^2)`` (2D)."""
+    q = r2.clamp(min=0.0).sqrt() / h
+    s = 8.0 / (math.pi * h**3) if dim == 3 else 40.0 / (7.0 * math.pi * h**2)
+    inner = 6.0 * q**3 - 6.0 * q**2 + 1.0
+    outer = 2.0 * (1.0 - q).clamp(min=0.0) ** 3
+    return s * torch.where(q <= 0.5, inner, outer)
+
+
+def cubic_spline_gradient(x_ij, h, dim, r=None):
+    """``grad_i W`` of :func:`cubic_spline` for displacements ``x_ij = x_i - x_j`` (zero at r = 0 and r >= h)."""
+    if r is None:
+        r = kernels.safe_norm(x_ij)
+    q = r / h
+    s = 8.0 / (math.pi * h**3) if dim == 3 else 40.0 / (7.0 * math.pi * h**2)
+    dw = torch.where(q <= 0.5, s / h * (18.0 * q * q - 12.0 * q), -6.0 * s / h * (1.0 - q).clamp(min=0.0) ** 2)
+    inv_r = torch.where(r > 0, 1.0 / torch.where(r > 0, r, torch.ones_like(r)), torch.zeros_like(r))
+    return (dw * inv_r).unsqueeze(-1) * x_ij
+
+
+def use_cubic_gradient():
+    """An experiment, for this process only: the cubic spline's gradient in every pressure sum and in the
+    PCISPH ``delta`` and ``alpha`` (torchsph: spiky). Needs the pure-torch sums (the fused ops hard-code the
+    spiky kernel), so it sets ``TORCHSPH_NEIGHBOR_BACKEND=torch``."""
+    os.environ["TORCHSPH_NEIGHBOR_BACKEND"] = "torch"
+    context.spiky_gradient = cubic_spline_gradient
+    pcisph.spiky_gradient = cubic_spline_gradient
+
+
+def rest_density_pressure_term():
+    """An experiment, for this process only: the PCISPH pressure term in ``p / rho0^2`` (SPlisHSPlasH's PCISPH)
+    instead of ``p / rho_i^2`` with ``rho_i >= rho0``: the pressure solve sees every density as ``rho0``."""
+    forward = pcisph.PCISPHPressure.forward
+
+    def patched(self, ctx, nonpressure_acceleration):
+        return forward(self, dataclasses.replace(ctx, density=torch.full_like(ctx.density, ctx.rest_density)),
+                       nonpressure_acceleration)  # fmt: skip
+
+    pcisph.PCISPHPressure.forward = patched
+
+
+def double_counted_predictor():
+    """An experiment, for this process only: SPlisHSPlasH's PCISPH predictor, which adds ``dt a_np`` to the
+    velocity before the loop and again inside each prediction (``v* = v + dt a_np + dt (a_np + a_p)``;
+    the step itself applies ``a_np`` once)."""
+    forward = pcisph.PCISPHPressure.forward
+
+    def patched(self, ctx, nonpressure_acceleration):
+        st = ctx.state
+        v = torch.where(st.active[:, None], st.velocities + ctx.dt * nonpressure_acceleration, st.velocities)
+        return forward(self, dataclasses.replace(ctx, state=st.replace(velocities=v)), nonpressure_acceleration)
+
+    pcisph.PCISPHPressure.forward = patched
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dim", type=int, choices=(2, 3), default=3)
@@ -75,21 +133,56 @@ def main(argv=None) -> int:
     p.add_argument("--tolerance", type=float, default=None, help="PCISPH mean density-error tolerance")
     p.add_argument("--layers", type=int, default=None, help="wall particle layers (default: fill the support)")
     p.add_argument("--own-sum", action="store_true", help="Akinci's own-sum wall volumes instead of lattice ones")
+    p.add_argument("--surface-walls", type=float, default=None, metavar="F",
+                   help="one wall layer on the wall-particle plane sampled at spacing/F with own-sum volumes "
+                        "(SPlisHSPlasH's sampling: F about 1.4)")
+    p.add_argument("--surface-lattice-mass", action="store_true",
+                   help="with --surface-walls: volumes spacing^dim / F^(dim-1) (the mass per wall area of one "
+                        "lattice layer) instead of own-sum ones")
     p.add_argument("--project", action="store_true", help="keep the wall projection on")
     p.add_argument("--extrapolated-wall-pressure", action="store_true",
                    help="experiment: the wall term with a pressure extrapolated from the fluid (see the function)")
+    p.add_argument("--cubic-gradient", action="store_true",
+                   help="experiment: cubic-spline gradient in the pressure sums, delta and alpha (pure-torch sums)")
+    p.add_argument("--cubic-density", action="store_true",
+                   help="experiment: cubic-spline density kernel (pure-torch sums; masses recalibrated)")
+    p.add_argument("--rest-density-pressure", action="store_true",
+                   help="experiment: pressure term p / rho0^2 instead of p / rho_i^2")
+    p.add_argument("--double-predictor", action="store_true",
+                   help="experiment: SPlisHSPlasH's predictor, with the non-pressure acceleration counted twice")
+    p.add_argument("--no-gradient-correction", action="store_true",
+                   help="SPHConfig(pressure_gradient_correction=False): no alpha = 1/c scaling of the pressure")
+    p.add_argument("--viscosity", type=float, default=None, help="kinematic viscosity in m^2/s (default: the scene's)")
+    p.add_argument("--torch-sums", action="store_true", help="the pure-torch sums (TORCHSPH_NEIGHBOR_BACKEND=torch)")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.torch_sums or args.cubic_density:
+        os.environ["TORCHSPH_NEIGHBOR_BACKEND"] = "torch"
+    if args.cubic_gradient:
+        use_cubic_gradient()
+    if args.cubic_density:
+        kernels.DENSITY_KERNELS["cubic"] = cubic_spline
+    if args.rest_density_pressure:
+        rest_density_pressure_term()
+    if args.double_predictor:
+        double_counted_predictor()
+    overrides = {}
+    if args.cubic_density:
+        overrides["density_kernel"] = "cubic"
+    if args.no_gradient_correction:
+        overrides["pressure_gradient_correction"] = False
+    if args.viscosity is not None:
+        overrides["viscosity"] = args.viscosity
 
     if args.dim == 3:
         n = [round(1.65 / args.spacing), round(2.05 / args.spacing), round(1.65 / args.spacing)]
-        scene = torchsph.dam_break(dim=3, particles=n, spacing=args.spacing, boundary_layers=args.layers)
+        scene = torchsph.dam_break(dim=3, particles=n, spacing=args.spacing, boundary_layers=args.layers, **overrides)
         width = None
     else:
         width, res = args.width, args.resolution
         scene = torchsph.dam_break(dim=2, particles=(res, 2 * res), spacing=width / res, tank=(4 * width, 2.5 * width),
-                                   boundary_layers=args.layers)  # fmt: skip
+                                   boundary_layers=args.layers, **overrides)  # fmt: skip
     cfg = dataclasses.replace(scene.config, dt=args.dt, pressure_iterations=args.iterations,
                               pressure_tolerance=args.tolerance, max_pressure_iterations=max(50, args.iterations))
     scene = dataclasses.replace(scene, config=cfg)
@@ -98,6 +191,16 @@ def main(argv=None) -> int:
                                    kernel=cfg.density_kernel)  # fmt: skip
         ratio = float((walls.mass / scene.boundary.mass).median())
         print(f"own-sum wall volumes: median {ratio:.3f} x the lattice one")
+        scene = dataclasses.replace(scene, boundary=walls)
+    if args.surface_walls:
+        step = cfg.spacing / args.surface_walls
+        lo, hi = ([float(c) + sign * step / 2 for c in corner] for corner, sign in zip(scene.domain, (1, -1)))
+        points = box_wall_points(lo, hi, step, layers=1, dtype=scene.boundary.positions.dtype)
+        volume = cfg.spacing**cfg.dim / args.surface_walls ** (cfg.dim - 1) if args.surface_lattice_mass else None
+        walls = boundary_particles(points, cfg.support_radius, cfg.rest_density, volume=volume,
+                                   kernel=cfg.density_kernel)  # fmt: skip
+        print(f"surface walls: {points.shape[0]} particles at {step:.4g} m, volumes median "
+              f"{float(walls.mass.median()) / cfg.rest_density / cfg.spacing**cfg.dim:.3f} spacing^dim")  # fmt: skip
         scene = dataclasses.replace(scene, boundary=walls)
     if args.extrapolated_wall_pressure:
         pcisph.PCISPHPressure._pressure_acceleration = extrapolated_wall_pressure(cfg.gravity, cfg.rest_density)
