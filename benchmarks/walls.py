@@ -30,7 +30,7 @@ import torch
 
 import torchsph
 from torchsph.sph import context, kernels, pcisph
-from torchsph.sph.boundary import box_wall_points, boundary_particles
+from torchsph.sph.boundary import boundary_particles, box_wall_points
 from torchsph.sph.kernels import spiky
 from torchsph.sph.pairsum import pressure_sum
 
@@ -133,25 +133,51 @@ def main(argv=None) -> int:
     p.add_argument("--tolerance", type=float, default=None, help="PCISPH mean density-error tolerance")
     p.add_argument("--layers", type=int, default=None, help="wall particle layers (default: fill the support)")
     p.add_argument("--own-sum", action="store_true", help="Akinci's own-sum wall volumes instead of lattice ones")
-    p.add_argument("--surface-walls", type=float, default=None, metavar="F",
-                   help="one wall layer on the wall-particle plane sampled at spacing/F with own-sum volumes "
-                        "(SPlisHSPlasH's sampling: F about 1.4)")
-    p.add_argument("--surface-lattice-mass", action="store_true",
-                   help="with --surface-walls: volumes spacing^dim / F^(dim-1) (the mass per wall area of one "
-                        "lattice layer) instead of own-sum ones")
+    p.add_argument(
+        "--surface-walls",
+        type=float,
+        default=None,
+        metavar="F",
+        help="one wall layer on the wall-particle plane sampled at spacing/F with own-sum volumes "
+        "(SPlisHSPlasH's sampling: F about 1.4)",
+    )
+    p.add_argument(
+        "--surface-lattice-mass",
+        action="store_true",
+        help="with --surface-walls: volumes spacing^dim / F^(dim-1) (the mass per wall area of one "
+        "lattice layer) instead of own-sum ones",
+    )
     p.add_argument("--project", action="store_true", help="keep the wall projection on")
-    p.add_argument("--extrapolated-wall-pressure", action="store_true",
-                   help="experiment: the wall term with a pressure extrapolated from the fluid (see the function)")
-    p.add_argument("--cubic-gradient", action="store_true",
-                   help="experiment: cubic-spline gradient in the pressure sums, delta and alpha (pure-torch sums)")
-    p.add_argument("--cubic-density", action="store_true",
-                   help="experiment: cubic-spline density kernel (pure-torch sums; masses recalibrated)")
-    p.add_argument("--rest-density-pressure", action="store_true",
-                   help="experiment: pressure term p / rho0^2 instead of p / rho_i^2")
-    p.add_argument("--double-predictor", action="store_true",
-                   help="experiment: SPlisHSPlasH's predictor, with the non-pressure acceleration counted twice")
-    p.add_argument("--no-gradient-correction", action="store_true",
-                   help="SPHConfig(pressure_gradient_correction=False): no alpha = 1/c scaling of the pressure")
+    p.add_argument(
+        "--extrapolated-wall-pressure",
+        action="store_true",
+        help="experiment: the wall term with a pressure extrapolated from the fluid (see the function)",
+    )
+    p.add_argument(
+        "--cubic-gradient",
+        action="store_true",
+        help="experiment: cubic-spline gradient in the pressure sums, delta and alpha (pure-torch sums)",
+    )
+    p.add_argument(
+        "--cubic-density",
+        action="store_true",
+        help="experiment: cubic-spline density kernel (pure-torch sums; masses recalibrated)",
+    )
+    p.add_argument(
+        "--rest-density-pressure",
+        action="store_true",
+        help="experiment: pressure term p / rho0^2 instead of p / rho_i^2",
+    )
+    p.add_argument(
+        "--double-predictor",
+        action="store_true",
+        help="experiment: SPlisHSPlasH's predictor, with the non-pressure acceleration counted twice",
+    )
+    p.add_argument(
+        "--no-gradient-correction",
+        action="store_true",
+        help="SPHConfig(pressure_gradient_correction=False): no alpha = 1/c scaling of the pressure",
+    )
     p.add_argument("--viscosity", type=float, default=None, help="kinematic viscosity in m^2/s (default: the scene's)")
     p.add_argument("--torch-sums", action="store_true", help="the pure-torch sums (TORCHSPH_NEIGHBOR_BACKEND=torch)")
     p.add_argument("--threads", type=int, default=2)
@@ -183,8 +209,13 @@ def main(argv=None) -> int:
         width, res = args.width, args.resolution
         scene = torchsph.dam_break(dim=2, particles=(res, 2 * res), spacing=width / res, tank=(4 * width, 2.5 * width),
                                    boundary_layers=args.layers, **overrides)  # fmt: skip
-    cfg = dataclasses.replace(scene.config, dt=args.dt, pressure_iterations=args.iterations,
-                              pressure_tolerance=args.tolerance, max_pressure_iterations=max(50, args.iterations))
+    cfg = dataclasses.replace(
+        scene.config,
+        dt=args.dt,
+        pressure_iterations=args.iterations,
+        pressure_tolerance=args.tolerance,
+        max_pressure_iterations=max(50, args.iterations),
+    )
     scene = dataclasses.replace(scene, config=cfg)
     if args.own_sum:
         walls = boundary_particles(scene.boundary.positions, cfg.support_radius, cfg.rest_density,
