@@ -120,6 +120,22 @@ def double_counted_predictor():
     pcisph.PCISPHPressure.forward = patched
 
 
+def scaled_wall_pressure_term(factor):
+    """An experiment, for this process only: the wall term of the pressure acceleration times ``factor``
+    (the densities keep ``Psi_b``). ``factor = 2`` is the mirror ``p_b = p_i`` in the symmetric pair form
+    ``-Psi_b (p_i / rho_i^2 + p_b / rho_i^2) grad W_ib`` (a wall particle pushes as a fluid neighbour at the
+    same pressure would); Akinci et al. 2012 and SPlisHSPlasH use ``factor = 1``."""
+
+    def acceleration(self, ctx, pressure, inv_rho_sq):
+        q = pressure * inv_rho_sq
+        acc = pressure_sum(ctx.fluid_pairs, q, ctx.state.masses, q)
+        if ctx.boundary_pairs is not None:
+            acc = acc + pressure_sum(ctx.boundary_pairs, q, ctx.boundary_mass * factor)
+        return self.alpha * acc
+
+    return acceleration
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dim", type=int, choices=(2, 3), default=3)
@@ -146,6 +162,20 @@ def main(argv=None) -> int:
         action="store_true",
         help="with --surface-walls: volumes spacing^dim / F^(dim-1) (the mass per wall area of one "
         "lattice layer) instead of own-sum ones",
+    )
+    p.add_argument(
+        "--wall-mass-scale",
+        type=float,
+        default=None,
+        metavar="S",
+        help="experiment: multiply every wall particle's Psi_b by S",
+    )
+    p.add_argument(
+        "--wall-pressure-factor",
+        type=float,
+        default=None,
+        metavar="F",
+        help="experiment: the wall term of the pressure acceleration times F (densities unchanged)",
     )
     p.add_argument("--project", action="store_true", help="keep the wall projection on")
     p.add_argument(
@@ -178,6 +208,12 @@ def main(argv=None) -> int:
         action="store_true",
         help="SPHConfig(pressure_gradient_correction=False): no alpha = 1/c scaling of the pressure",
     )
+    p.add_argument(
+        "--boundary-pressure",
+        choices=("akinci", "mirror"),
+        default=None,
+        help="SPHConfig.boundary_pressure (mirror: the wall term in the symmetric pair form, twice Akinci's)",
+    )
     p.add_argument("--viscosity", type=float, default=None, help="kinematic viscosity in m^2/s (default: the scene's)")
     p.add_argument("--torch-sums", action="store_true", help="the pure-torch sums (TORCHSPH_NEIGHBOR_BACKEND=torch)")
     p.add_argument("--threads", type=int, default=2)
@@ -200,6 +236,8 @@ def main(argv=None) -> int:
         overrides["pressure_gradient_correction"] = False
     if args.viscosity is not None:
         overrides["viscosity"] = args.viscosity
+    if args.boundary_pressure is not None:
+        overrides["boundary_pressure"] = args.boundary_pressure
 
     if args.dim == 3:
         n = [round(1.65 / args.spacing), round(2.05 / args.spacing), round(1.65 / args.spacing)]
@@ -233,6 +271,11 @@ def main(argv=None) -> int:
         print(f"surface walls: {points.shape[0]} particles at {step:.4g} m, volumes median "
               f"{float(walls.mass.median()) / cfg.rest_density / cfg.spacing**cfg.dim:.3f} spacing^dim")  # fmt: skip
         scene = dataclasses.replace(scene, boundary=walls)
+    if args.wall_mass_scale is not None:
+        b = scene.boundary
+        scene = dataclasses.replace(scene, boundary=dataclasses.replace(b, mass=b.mass * args.wall_mass_scale))
+    if args.wall_pressure_factor is not None:
+        pcisph.PCISPHPressure._pressure_acceleration = scaled_wall_pressure_term(args.wall_pressure_factor)
     if args.extrapolated_wall_pressure:
         pcisph.PCISPHPressure._pressure_acceleration = extrapolated_wall_pressure(cfg.gravity, cfg.rest_density)
     sim = scene.simulator(enforce_domain=args.project, track_enstrophy=False)

@@ -15,6 +15,9 @@ DEFAULT_SUPPORT_RATIO = {2: 2.5, 3: 2.0}
 
 #: Values of :attr:`SPHConfig.density_reference`.
 DENSITY_REFERENCES = ("rest", "mean")
+#: Values of :attr:`SPHConfig.boundary_pressure`, and the factor each puts on the Akinci wall term.
+BOUNDARY_PRESSURES = ("akinci", "mirror")
+BOUNDARY_PRESSURE_FACTORS = {"akinci": 1.0, "mirror": 2.0}
 
 #: Fewer lattice neighbours than this (self included) is rejected: SPH sums get too noisy.
 MIN_LATTICE_NEIGHBORS = 10
@@ -56,6 +59,15 @@ class SPHConfig:
         pressure_gradient_correction: scale the pressure acceleration by the inverse of
             the prototype lattice's gradient moment (:mod:`torchsph.sph.pcisph`), so that
             pressures come out physical; ``False`` gives the uncorrected SPH gradient.
+        boundary_pressure: the wall term of the pressure acceleration (Akinci boundary
+            particles, :mod:`torchsph.sph.pcisph`). ``"akinci"`` (default, Akinci et al. 2012 and
+            SPlisHSPlasH): ``-sum_b Psi_b p_i / rho_i^2 grad W_ib``, the wall particle mirrors the
+            fluid particle's pressure into one term. ``"mirror"``: the wall particle takes part in
+            the symmetric pair form as a fluid neighbour at the mirrored pressure ``p_b = p_i``
+            would, ``-sum_b Psi_b (p_i / rho_i^2 + p_b / rho_i^2) grad W_ib`` (twice the
+            ``"akinci"`` term; densities unchanged). On lattice walls with lattice volumes it makes
+            the wall push back as the fluid would, which removes the jet up the back wall of the 3D
+            dam break with the projection off (docs/walls.md).
         density_reference: what the PCISPH density error is measured against.
             ``"rest"`` (default): ``rho* - rho0``, pressures clamped at >= 0 (free
             surfaces). ``"mean"``: ``rho* - mean(rho*)`` over the active particles of each
@@ -94,6 +106,7 @@ class SPHConfig:
     neighbor_backend: str = "auto"
     density_kernel: str = "spiky"
     pressure_gradient_correction: bool = True
+    boundary_pressure: str = "akinci"
     density_reference: str = "rest"
     vorticity: object | None = None
     periodic: tuple[bool, ...] | None = None
@@ -133,6 +146,8 @@ class SPHConfig:
                 f"max_pressure_iterations must be >= pressure_iterations ({self.pressure_iterations}), "
                 f"got {self.max_pressure_iterations!r}"
             )
+        if self.boundary_pressure not in BOUNDARY_PRESSURES:
+            raise ValueError(f"boundary_pressure must be one of {BOUNDARY_PRESSURES}, got {self.boundary_pressure!r}")
         if self.density_reference not in DENSITY_REFERENCES:
             raise ValueError(f"density_reference must be one of {DENSITY_REFERENCES}, got {self.density_reference!r}")
         if self.vorticity is not None:

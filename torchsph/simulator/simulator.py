@@ -30,7 +30,7 @@ from ..sph.shifting import ParticleShifting
 from ..state import BoundaryParticles, ParticleState
 from ..timing import NO_TIMER, StageTimer
 from ..vorticity import MultiLevelVorticity, enstrophy
-from .config import SPHConfig
+from .config import BOUNDARY_PRESSURE_FACTORS, SPHConfig
 from .diagnostics import StepDiagnostics
 
 
@@ -95,6 +95,7 @@ class Simulator(nn.Module):
             max_iterations=config.max_pressure_iterations,
             check_every=config.convergence_check_every,
             mean_reference=config.density_reference == "mean",
+            boundary_factor=BOUNDARY_PRESSURE_FACTORS[config.boundary_pressure],
         )
         self.integrator = SymplecticEuler(config.dt)
         self.vorticity = None

@@ -7,11 +7,12 @@ One solve, with ``a_np`` the non-pressure acceleration of the step::
         v* = v + dt (a_np + a_p);  x* = x + dt v*
         rho* = density at x*   (neighbour tables of the step start)
         p = max(p + delta (rho* - rho0), 0)          # clamped: free surface
-        a_p = -sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) gradW_ij - sum_b Psi_b p_i/rho_i^2 gradW_ib
+        a_p = -sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) gradW_ij - f sum_b Psi_b p_i/rho_i^2 gradW_ib
 
 ``delta = 1 / (alpha beta (|sum gradW|^2 + sum |gradW|^2))``, ``beta = 2 (dt m / rho0)^2``,
 on the prototype lattice particle. ``rho_i`` in the pressure term is the density at the
-step start clamped below at ``rho0`` (Akinci et al. 2012 boundary term with ``p_b = p_i``).
+step start clamped below at ``rho0`` (Akinci et al. 2012 boundary term with ``p_b = p_i``;
+``f = 1``, or ``f = 2`` for the mirrored pair form, ``SPHConfig.boundary_pressure``).
 
 ``alpha`` is a constant gradient normalisation: on the prototype lattice the discrete
 first moment ``sum_j V_j (x_j - x_i) (x) gradW_ij`` is ``c I`` with ``c`` about 0.81 (2D,
@@ -107,6 +108,9 @@ class PCISPHPressure(nn.Module):
         mean_reference: measure the density error against each scene's mean predicted
             density instead of ``rho0`` and do not clamp pressures (closed periodic
             boxes; ``SPHConfig.density_reference="mean"``, see the module docstring).
+        boundary_factor: factor on the wall term of the pressure acceleration: 1 for Akinci's
+            ``-Psi_b p_i / rho_i^2 grad W_ib``, 2 for the mirrored pair form
+            (``SPHConfig.boundary_pressure="mirror"``).
     """
 
     def __init__(
@@ -119,6 +123,7 @@ class PCISPHPressure(nn.Module):
         max_iterations: int = 50,
         check_every: int = 1,
         mean_reference: bool = False,
+        boundary_factor: float = 1.0,
     ):
         super().__init__()
         self.density = density
@@ -129,13 +134,15 @@ class PCISPHPressure(nn.Module):
         self.max_iterations = int(max_iterations)
         self.check_every = int(check_every)
         self.mean_reference = bool(mean_reference)
+        self.boundary_factor = float(boundary_factor)
 
     def _pressure_acceleration(self, ctx: StepContext, pressure, inv_rho_sq) -> torch.Tensor:
         """``a_p`` for ``pressure`` (``inv_rho_sq``: ``1 / rho_i^2`` of the step, hoisted out of the loop)."""
         q = pressure * inv_rho_sq
         acc = pressure_sum(ctx.fluid_pairs, q, ctx.state.masses, q)
         if ctx.boundary_pairs is not None:
-            acc = acc + pressure_sum(ctx.boundary_pairs, q, ctx.boundary_mass)
+            mass = ctx.boundary_mass if self.boundary_factor == 1.0 else self.boundary_factor * ctx.boundary_mass
+            acc = acc + pressure_sum(ctx.boundary_pairs, q, mass)
         return self.alpha * acc
 
     def forward(self, ctx: StepContext, nonpressure_acceleration: torch.Tensor) -> PressureResult:
