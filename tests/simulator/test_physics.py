@@ -156,6 +156,22 @@ def test_dam_break_conserves_particles_and_stays_in_tank():
     assert bool(((state.positions >= lo) & (state.positions <= hi)).all())
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["mirror", pytest.param("akinci", marks=pytest.mark.xfail(strict=True))])
+def test_mirrored_wall_pressure_holds_the_2d_column_at_the_far_wall(mode):
+    """The 2D column of docs/walls.md (a = 0.25 m at a/40, dt 2 ms, projection off) through step 180,
+    when its front reaches the far wall at about one spacing per step: with Akinci's wall term 11
+    particles are beyond the wall particles (strict xfail), with the mirrored one none (measured:
+    1 at step 200, against 35)."""
+    a, n = 0.25, 40
+    sc = torchsph.dam_break(dim=2, particles=(n, 2 * n), spacing=a / n, tank=(4 * a, 2.5 * a), boundary_pressure=mode)
+    sim = sc.simulator(enforce_domain=False, track_enstrophy=False)
+    state = sim.run(sc.state, 180, check_every=20)
+    lo, hi = torch.tensor(sc.domain[0]), torch.tensor(sc.domain[1])
+    outside = int((~((state.positions >= lo) & (state.positions <= hi)).all(1)).sum())
+    assert outside == 0, outside
+
+
 def test_small_3d_dam_break_runs_and_stays_in_tank():
     sc = torchsph.dam_break(dim=3, particles=(6, 8, 6), spacing=0.05, tank=(0.8, 0.6, 0.4))
     sim = sc.simulator()
