@@ -68,7 +68,8 @@ def test_hydrostatic_column_pressure_and_density():
 @pytest.mark.xfail(
     strict=True,
     reason="measured: the bottom row against the Akinci floor carries 1.56 x rho g H (the rows "
-    "0.05 m up are within 2 %); a wall-pressure artefact of the boundary handling, not fixed here",
+    "0.05 m up are within 2 %); Akinci's single mirrored wall term, which boundary_pressure='mirror' "
+    "fixes (next test; not yet the default)",
 )
 def test_hydrostatic_pressure_of_the_bottom_row():
     *_, ratios = settled_column()
