@@ -10,6 +10,10 @@ are flags, so the causes can be told apart:
     python benchmarks/walls.py --dim 3 --spacing 0.1           # the same block and tank, 5,120 particles
     python benchmarks/walls.py --dim 3 --spacing 0.1 --layers 3 | --dt 0.001 | --tolerance 0.001 | --own-sum
     python benchmarks/walls.py --dim 3 --spacing 0.1 --extrapolated-wall-pressure
+    python benchmarks/walls.py --dim 3 --spacing 0.1 --cubic-gradient [--cubic-density] | --rest-density-pressure
+    python benchmarks/walls.py --dim 3 --spacing 0.1 --double-predictor | --no-gradient-correction | --viscosity 0
+    python benchmarks/walls.py --dim 3 --surface-walls 1.37 [--surface-lattice-mass] | --wall-mass-scale 1.3
+    python benchmarks/walls.py --dim 3 --wall-pressure-factor 2 | --boundary-pressure mirror   # the fix (docs/walls.md)
     python benchmarks/walls.py --dim 2 --width 0.25 --resolution 40   # a 2D column of width a, height 2a
 
 3D: the reference block (1.65 x 2.05 x 1.65 m) in the 4 x 3 x 1.8 m tank. 2D: a column of
