@@ -12,13 +12,17 @@ from torchsph.scene.builtin import hydrostatic_column
 COLUMN_HEIGHT = 0.6  # m: the hydrostatic column is nx x 2 nx particles at spacing 0.6 / (2 nx)
 
 
-def _settled_column(nx: int = 12):
+
+def _settled_column(nx: int = 12, boundary_pressure: str = "akinci"):
     """The 2D column of the hydrostatic tests (``nx`` x ``2 nx`` particles, 0.6 m high) after 300
     steps, with 50 more steps measured: ``(scene, per-step density errors, per-step iterations,
     {depth: mean p / (rho0 g depth)})``, the mean over the particles within one spacing of each depth."""
     ny = 2 * nx
     spacing = COLUMN_HEIGHT / ny
-    sc = hydrostatic_column(dim=2, particles=(nx, ny), spacing=spacing, pressure_tolerance=0.002, viscosity=0.05)
+    sc = hydrostatic_column(
+        dim=2, particles=(nx, ny), spacing=spacing, pressure_tolerance=0.002, viscosity=0.05,
+        boundary_pressure=boundary_pressure,
+    )  # fmt: skip
     sim = sc.simulator()
     state = sim.run(sc.state, 300, check_every=50)
     ratios, errors, iterations = {}, [], []
@@ -37,10 +41,11 @@ def _settled_column(nx: int = 12):
 _COLUMN = {}
 
 
-def settled_column(nx: int = 12):
-    if nx not in _COLUMN:
-        _COLUMN[nx] = _settled_column(nx)
-    return _COLUMN[nx]
+def settled_column(nx: int = 12, boundary_pressure: str = "akinci"):
+    key = (nx, boundary_pressure)
+    if key not in _COLUMN:
+        _COLUMN[key] = _settled_column(nx, boundary_pressure)
+    return _COLUMN[key]
 
 
 def test_hydrostatic_column_pressure_and_density():
@@ -68,7 +73,8 @@ def test_hydrostatic_column_pressure_and_density():
 @pytest.mark.xfail(
     strict=True,
     reason="measured: the bottom row against the Akinci floor carries 1.56 x rho g H (the rows "
-    "0.05 m up are within 2 %); a wall-pressure artefact of the boundary handling, not fixed here",
+    "0.05 m up are within 2 %); Akinci's single mirrored wall term, which boundary_pressure='mirror' "
+    "fixes (next test; not yet the default)",
 )
 def test_hydrostatic_pressure_of_the_bottom_row():
     *_, ratios = settled_column()
@@ -92,6 +98,19 @@ def test_hydrostatic_pressure_converges_with_resolution():
         worst[nx] = max(abs(ratios[d0] - 1.0) for d0 in (0.2, 0.3, 0.4, 0.5))
     assert worst[12] < 0.5 * worst[6], worst
     assert worst[24] < 0.05 and worst[12] < 0.05, worst
+
+
+def test_mirrored_wall_pressure_carries_the_bottom_row():
+    """``boundary_pressure="mirror"`` (the wall term in the symmetric pair form, docs/walls.md) removes
+    the artefact of the test above: the floor pushes back as a fluid neighbour at the same pressure
+    would, so the bottom row needs no extra compression. Measured: p / (rho g d) = 0.958, 0.970,
+    0.978, 1.002, 1.010 at d = 0.2 ... 0.55 m and 1.026 at the bottom row (Akinci's term: 1.556),
+    converged in at most 23 iterations (Akinci's: 33)."""
+    sc, errors, iterations, ratios = settled_column(boundary_pressure="mirror")
+    assert max(errors) < sc.config.pressure_tolerance, max(errors)
+    assert max(iterations) < sc.config.max_pressure_iterations
+    for d0 in (0.2, 0.3, 0.4, 0.5, 0.55, 0.5875):
+        assert abs(ratios[d0] - 1.0) < 0.05, (d0, ratios[d0])
 
 
 # Martin & Moyce (1952), Phil. Trans. R. Soc. Lond. A 244:312-324, Fig. 3, column of
@@ -160,6 +179,22 @@ def test_dam_break_conserves_particles_and_stays_in_tank():
     # tank interior); measured penetration beyond the wall plane is about 0.2 spacing.
     lo, hi = torch.tensor(sc.domain[0]), torch.tensor(sc.domain[1])
     assert bool(((state.positions >= lo) & (state.positions <= hi)).all())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["mirror", pytest.param("akinci", marks=pytest.mark.xfail(strict=True))])
+def test_mirrored_wall_pressure_holds_the_2d_column_at_the_far_wall(mode):
+    """The 2D column of docs/walls.md (a = 0.25 m at a/40, dt 2 ms, projection off) through step 180,
+    when its front reaches the far wall at about one spacing per step: with Akinci's wall term 11
+    particles are beyond the wall particles (strict xfail), with the mirrored one none (measured:
+    1 at step 200, against 35)."""
+    a, n = 0.25, 40
+    sc = torchsph.dam_break(dim=2, particles=(n, 2 * n), spacing=a / n, tank=(4 * a, 2.5 * a), boundary_pressure=mode)
+    sim = sc.simulator(enforce_domain=False, track_enstrophy=False)
+    state = sim.run(sc.state, 180, check_every=20)
+    lo, hi = torch.tensor(sc.domain[0]), torch.tensor(sc.domain[1])
+    outside = int((~((state.positions >= lo) & (state.positions <= hi)).all(1)).sum())
+    assert outside == 0, outside
 
 
 def test_small_3d_dam_break_runs_and_stays_in_tank():
