@@ -9,12 +9,12 @@ clean run has 0 corrections.
 
     python benchmarks/wall_corrections.py --threads 2                       # every scene, 1 s
     python benchmarks/wall_corrections.py --scenes dam_break:2 pour:2 --seconds 1
-    python benchmarks/wall_corrections.py --scenes dam_break:3 --set spacing=0.1 --set boundary_pressure=mirror
+    python benchmarks/wall_corrections.py --scenes dam_break:2 --set boundary_pressure=mirror
 
 ``--set key=value`` passes a scene argument or :class:`~torchsph.SPHConfig` field to every scene
-(numbers and ``true``/``false`` are parsed). The default 3D scenes are large (the dam break has
-44,649 particles, about 11 minutes per simulated second on 2 cores): pass ``--set spacing=...``
-for a coarser look.
+(numbers and ``true``/``false`` are parsed; a scene refuses a spacing its default particle
+counts do not fit). The default 3D scenes are large: the dam break has 44,649 particles, about
+11 minutes per simulated second on 2 cores.
 """
 
 from __future__ import annotations
