@@ -26,6 +26,7 @@ import argparse
 import resource
 import statistics
 import time
+from contextlib import nullcontext
 
 import torch
 
@@ -64,15 +65,10 @@ def rollout(sim, state, steps: int, grad: bool, saved: dict | None = None) -> tu
         return time.perf_counter() - t0, None
     x0 = state.positions.clone().requires_grad_(True)
     st = state.replace(positions=x0)
-    hooks = torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t) if saved is not None else None
-    if hooks is not None:
-        hooks.__enter__()
-    try:
+    hooks = torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t) if saved is not None else nullcontext()
+    with hooks:
         for _ in range(steps):
             st, _ = sim(st)
-    finally:
-        if hooks is not None:
-            hooks.__exit__(None, None, None)
     loss = (st.positions * st.positions).sum() + (st.velocities * st.velocities).sum()
     (g,) = torch.autograd.grad(loss, x0)
     return time.perf_counter() - t0, g

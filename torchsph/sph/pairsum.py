@@ -253,9 +253,5 @@ def kernel_gradient_sum(pairs: PairGeometry, weight: torch.Tensor) -> torch.Tens
     term (``R = 0``, ``n = 0``: the weight is ``w_j`` alone).
     """
     if _is_fluid(pairs) and fused_available(pairs, weight):
-        t = pairs.table
-        c = spiky_constant(pairs.h, pairs.dim)
-        return fused.concentration_gradient(
-            pairs.x_query, t.index, t.count, weight, pairs.h, c, 1.0, 0.0, 0, _periods(pairs)
-        )
+        return concentration_gradient_sum(pairs, weight, 1.0, 0.0, 0)
     return (_gather(pairs, weight)[..., None] * pairs.grad_w).sum(1)
