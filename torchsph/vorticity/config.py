@@ -61,10 +61,10 @@ class VorticityConfig:
         weight: particle-to-grid weight: ``"trilinear"`` (default), ``"box"`` or
             ``"distance"`` (the paper's literal ``d_i``).
         scatter: ``"auto"`` (torch-scatter when installed, else native), ``"native"``
-            (``Tensor.index_add``) or ``"torch_scatter"``.
+            (``Tensor.scatter_add`` / ``index_add``) or ``"torch_scatter"``.
         box: optional ``(lo, hi)`` box the grids span; default: the simulation domain.
-        eigen_solver: ``"auto"`` (``torch.linalg.eigvalsh`` on CPU, the closed form
-            elsewhere, since ``eigvalsh`` synchronises a CUDA device with the host),
+        eigen_solver: ``"auto"`` (the closed form on every device: faster than
+            ``torch.linalg.eigvalsh`` on the CPU, which also synchronises a CUDA device),
             ``"eigvalsh"`` or ``"closed_form"`` (:mod:`torchsph.vorticity.deformation`).
         vorticity_floor: in the paper form, ``w / max(|w|, floor)`` replaces ``w / |w|``
             (1/s), so that round-off vorticity in a deformable cell gets a force (and a

@@ -19,12 +19,14 @@ more occupied cells than ``capacity`` raise the returned overflow flag, and
 is a detector, not a differentiable quantity: it runs on detached positions (the
 eigenvalue gradient is undefined for repeated eigenvalues, e.g. an isotropic cloud).
 
-Eigen-solvers (:attr:`VorticityConfig.eigen_solver`): ``"eigvalsh"`` is the batched LAPACK /
-cuSOLVER ``torch.linalg.eigvalsh``; PyTorch documents that on CUDA it synchronises the
-device with the host (it checks the solver's error codes), so ``"auto"`` uses it on CPU
-and the closed-form solution for symmetric 2x2 / 3x3 matrices (``"closed_form"``, pure
-tensor arithmetic: the trigonometric method for 3x3; the paper, too, solved its 3x3
-eigenvalues with "a simple kernel") on other devices.
+Eigen-solvers (:attr:`VorticityConfig.eigen_solver`): ``"closed_form"`` (the ``"auto"``
+choice on every device) is the closed-form solution for symmetric 2x2 / 3x3 matrices, pure
+tensor arithmetic (the trigonometric method for 3x3; the paper, too, solved its 3x3
+eigenvalues with "a simple kernel"); ``"eigvalsh"`` is the batched LAPACK / cuSOLVER
+``torch.linalg.eigvalsh``, which PyTorch documents to synchronise a CUDA device with the host
+(it checks the solver's error codes). On the CPU the closed form is 3-4x faster than
+``eigvalsh`` for the 6,000-20,000 cells of the reference dam break, and over 60 steps of that
+scene both flag the same deformable cells in every step (README, "Performance").
 
 The covariance is taken about the cell *centre*, as in the paper, so it is not invariant
 under translation: moving a cell's particles by ``delta`` changes it by
@@ -121,9 +123,9 @@ def closed_form_eigenvalues(a: torch.Tensor) -> torch.Tensor:
 
 
 def resolve_eigen_solver(solver: str, device: torch.device) -> str:
-    """``"auto"`` -> ``"eigvalsh"`` on CPU, ``"closed_form"`` elsewhere (no host synchronisation)."""
+    """``"auto"`` -> ``"closed_form"`` on every device (no host synchronisation; module docstring)."""
     if solver == "auto":
-        return "eigvalsh" if device.type == "cpu" else "closed_form"
+        return "closed_form"
     if solver not in ("eigvalsh", "closed_form"):
         raise ValueError(f"eigen_solver must be 'auto', 'eigvalsh' or 'closed_form', got {solver!r}")
     return solver

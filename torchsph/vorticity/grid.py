@@ -103,28 +103,38 @@ class GridLevel:
         """Multilinear (bi-/trilinear) weights of ``x`` ``(N, dim)`` on the cell centres.
 
         Returns ``(keys, weights)``, both ``(N, 2**dim)``: the flat keys of the
-        ``2**dim`` surrounding cell centres and weights that sum to 1 per particle and
+        ``2**dim`` surrounding cell centres (corner ``c`` takes the upper neighbour on axis
+        ``a`` where bit ``dim - 1 - a`` of ``c`` is set: the order of
+        ``itertools.product((0, 1), repeat=dim)``) and weights that sum to 1 per particle and
         are differentiable in ``x``. Corners beyond the grid are clamped onto its edge
         cells on open axes (constant extension) and wrap on periodic ones, so every
         weight lands in a real cell.
+
+        Both are transposed views of corner-major ``(2**dim, N)`` storage (``keys.t()`` is
+        contiguous): built corner by corner from per-axis ``(N,)`` vectors, which is several
+        times faster on the CPU than broadcasting ``(N, 2, ...)`` blocks, and what the P2G
+        scatter flattens for free (:mod:`torchsph.vorticity.p2g`).
         """
-        k = self.constants(x.device, x.dtype)
-        g = (x - k.origin) / self.cell_size - 0.5
-        base = torch.floor(g.detach())
-        frac = g - base
-        base = base.to(torch.int64)
-        # Per axis, the lower and upper corner: (N, 2, dim) key parts and weights, combined
-        # axis by axis into the 2**dim corners (first axis most significant, the order of
-        # itertools.product((0, 1), repeat=dim)): a handful of ops instead of a few per corner.
-        part = self._inside(torch.stack([base, base + 1], 1)) * k.strides
-        axis_w = torch.stack([1.0 - frac, frac], 1)
-        keys, weights = part[:, :, 0], axis_w[:, :, 0]
-        for a in range(1, self.dim):
-            keys = (keys[:, :, None] + part[:, None, :, a]).flatten(1)
-            weights = (weights[:, :, None] * axis_w[:, None, :, a]).flatten(1)
+        n = x.shape[0]
+        keys = weights = None
+        for a, (origin, cells, stride, wraps) in enumerate(
+            zip(self.origin, self.shape, self.strides(), self.periodic_axes())
+        ):
+            g = (x[:, a] - origin) / self.cell_size - 0.5
+            base = torch.floor(g.detach())
+            frac = g - base
+            lower = base.to(torch.int64)
+            corner = torch.stack([lower, lower + 1])  # (2, N) lower and upper cell on this axis
+            corner = torch.remainder(corner, cells) if wraps else corner.clamp(0, cells - 1)
+            part, axis_w = corner * stride, torch.stack([1.0 - frac, frac])
+            if keys is None:
+                keys, weights = part, axis_w
+            else:  # first axis most significant; weights multiplied axis by axis, left to right
+                keys = (keys[:, None, :] + part[None, :, :]).reshape(-1, n)
+                weights = (weights[:, None, :] * axis_w[None, :, :]).reshape(-1, n)
         if scene is not None:
-            keys = keys + scene[:, None] * self.num_cells
-        return keys, weights
+            keys = keys + scene[None, :] * self.num_cells
+        return keys.t(), weights.t()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,9 +11,12 @@ default is the usual tent weight that falls with distance:
 * ``"distance"``: the literal ``w = |x_i - c|`` over the particles inside the cell; a cell
   whose particles all sit exactly on its centre (zero total weight) takes the box mean.
 
-Sums go through :func:`scatter_sum`: ``Tensor.index_add`` natively, or
-``torch_scatter.scatter`` when that optional package is installed and selected; both
-give the same numbers (tested). Everything is differentiable with respect to the
+Sums go through :func:`scatter_sum`: ``Tensor.scatter_add`` (1-D values) or
+``Tensor.index_add`` (rows) natively, or ``torch_scatter.scatter`` when that optional
+package is installed and selected; both give the same numbers (tested). The trilinear
+scatter sums one component at a time over the corner-major stencil: 1-D scatters of
+``(2**dim * N,)`` values, about 2x faster on the CPU than scattering ``(2**dim * N, dim)``
+rows, whose per-row loop dominates. Everything is differentiable with respect to the
 velocities (and, for ``"trilinear"``, the positions).
 """
 
@@ -43,6 +46,8 @@ def scatter_sum(src: torch.Tensor, index: torch.Tensor, size: int, backend: str 
         import torch_scatter
 
         return torch_scatter.scatter(src, index, dim=0, dim_size=size, reduce="sum")
+    if src.dim() == 1:
+        return src.new_zeros(size).scatter_add(0, index, src)
     return src.new_zeros((size,) + tuple(src.shape[1:])).index_add(0, index, src)
 
 
@@ -89,10 +94,14 @@ class ParticleToGrid(nn.Module):
         on = active.to(velocities.dtype)
         if self.weight == "trilinear":
             keys, w = level.trilinear_stencil(positions, scene) if stencil is None else stencil
-            w = w * on[:, None]
-            corners = keys.shape[1]
-            keys, w = keys.reshape(-1), w.reshape(-1)
-            v = velocities[:, None, :].expand(-1, corners, -1).reshape(-1, velocities.shape[1])
+            # Corner-major (2**dim, N): the stencil's own storage, so flattening copies nothing.
+            keys, w = keys.t(), w.t() * on
+            flat_keys = keys.reshape(-1)
+            wsum = scatter_sum(w.reshape(-1), flat_keys, size, self.scatter)
+            num = torch.stack(
+                [scatter_sum((w * velocities[:, c]).reshape(-1), flat_keys, size, self.scatter)
+                 for c in range(velocities.shape[1])], 1,
+            )  # fmt: skip
         else:
             cell = level.cell_of(positions)
             keys = level.flat(cell, scene)
@@ -101,8 +110,8 @@ class ParticleToGrid(nn.Module):
                 w = on
             else:
                 w = level.offset_from_center(positions, cell).norm(dim=1) * on
-        wsum = scatter_sum(w, keys, size, self.scatter)
-        num = scatter_sum(w[:, None] * v, keys, size, self.scatter)
+            wsum = scatter_sum(w, keys, size, self.scatter)
+            num = scatter_sum(w[:, None] * v, keys, size, self.scatter)
         u = num / torch.where(wsum > 0, wsum, torch.ones_like(wsum))[:, None]
         if self.weight == "distance":
             # Cells whose particles all sit on the centre have zero total distance weight.
