@@ -112,6 +112,7 @@ Args<T> make_args(const PairCall& c, at::ArrayRef<double> params, at::ArrayRef<d
   for (int64_t k = 0; k < c.dim; ++k) {
     a.len[k] = static_cast<T>(periods[k]);
     a.half[k] = static_cast<T>(0.5 * periods[k]);
+    a.periodic = a.periodic || periods[k] > 0;
   }
   a.m = c.m.defined() ? c.m.data_ptr<T>() : nullptr;
   a.q = c.q.defined() ? c.q.data_ptr<T>() : nullptr;

@@ -73,6 +73,7 @@ struct Args {
   T w_dx = 1, tensile_r = 0;    // shifting: W(dx) and anti-clumping R
   int tensile_n = 4;            // shifting: exponent n
   T len[3] = {0, 0, 0}, half[3] = {0, 0, 0};  // periods (0 = open axis) and halves
+  bool periodic = false;  // any period > 0: the open box tests one flag per pair, not D periods
   const T* m = nullptr;    // (Ns,) source masses, kg
   const T* q = nullptr;    // (N,) p / rho^2
   const T* v = nullptr;    // (N, D) velocities (the field of the field gradient)
@@ -99,7 +100,7 @@ SPH_HD T displacement(const Args<T>& a, int64_t i, int64_t j, T* d) {
 #pragma unroll
   for (int c = 0; c < D; ++c) {
     T dc = a.xq[i * D + c] - a.xs[j * D + c];
-    if (a.len[c] > 0) {
+    if (a.periodic && a.len[c] > 0) {
 #pragma unroll
       for (int rep = 0; rep < 2; ++rep) {
         if (dc > a.half[c]) {
@@ -165,7 +166,7 @@ SPH_HD void for_neighbors(const Args<T>& a, int64_t i, F&& body) {
   const int32_t* row = a.index + i * a.K;
   for (int64_t k = 0; k < n; ++k) {
     const int64_t j = row[k];
-    if (j < 0 || j >= a.ns) continue;
+    if (static_cast<uint64_t>(j) >= static_cast<uint64_t>(a.ns)) continue;  // j < 0 or j >= Ns: one compare
     body(j);
   }
 }
