@@ -13,7 +13,10 @@
   acceleration (the loss of predicting the mean), the share of it in the top 0.1 % / 1 % of
   particle-frames and in particles within one connectivity radius of the bounds, and per
   trajectory the first frame whose mean squared normalised acceleration exceeds 0.1 (the
-  first wall impact; frames before it are free fall).
+  first wall impact; frames before it are free fall). Then the particle-frames whose centre
+  lies beyond a wall face (within half a spacing of the bounds, which are the wall faces grown
+  by half a spacing: inside the first wall particle layer, where the ground truth's wall jet
+  runs, docs/walls.md), their share of the loss and the fastest of them (m/s).
 * ``overfit``: the benchmark config without noise trained on one training window (every
   step the same); prints the training loss every 50 steps (it must fall towards 0).
 * ``checkpoints``: the validation loss ratio (model / mean predictor, every validation window,
@@ -44,7 +47,8 @@ from torchsph.learn.data import DatasetFolder, collate  # noqa: E402
 
 
 def _targets(folder: DatasetFolder, split: str, noise_std: float):
-    """Per window: node features ``(N, F)``, normalised targets ``(N, dim)``, distance to the bounds ``(N,)`` (m)."""
+    """Per window: node features ``(N, F)``, normalised targets ``(N, dim)``, distance to the bounds ``(N,)`` (m),
+    speed ``(N,)`` (m/s; NaN when the dataset records no frame time)."""
     norm, geo = folder.normalization(noise_std), folder.geometry()
     lo = torch.tensor([b[0] for b in geo.bounds])
     hi = torch.tensor([b[1] for b in geo.bounds])
@@ -57,26 +61,36 @@ def _targets(folder: DatasetFolder, split: str, noise_std: float):
             seq = x[t - 5 : t + 1].transpose(0, 1)
             y = F.normalize_acceleration(F.target_acceleration(x[t + 1], seq, geo), norm)
             wall = torch.minimum((seq[:, -1] - lo).min(-1).values, (hi - seq[:, -1]).min(-1).values)
-            rows.append((F.node_features(seq, norm, geo), y, wall))
+            speed = (seq[:, -1] - seq[:, -2]).norm(dim=-1) / (folder.frame_dt or float("nan"))
+            rows.append((F.node_features(seq, norm, geo), y, wall, speed))
         out.append(rows)
     return out, geo
 
 
 def energy(args) -> None:
     folder = DatasetFolder(args.data)
+    half_dx = 0.5 * (folder.dx or 0.0)
     for split in ("train", "valid", "test"):
         windows, geo = _targets(folder, split, args.noise_std)
-        e = torch.cat([(y**2).sum(-1) for rows in windows for _, y, _ in rows]).double()
-        wall = torch.cat([w for rows in windows for _, _, w in rows]) < geo.radius
+        e = torch.cat([(y**2).sum(-1) for rows in windows for _, y, _, _ in rows]).double()
+        dist = torch.cat([w for rows in windows for _, _, w, _ in rows])
+        speed = torch.cat([s for rows in windows for _, _, _, s in rows])
+        wall = dist < geo.radius
         top = e.sort(descending=True).values.cumsum(0) / e.sum()
         firsts = []
         for rows in windows:
-            per_frame = [float((y**2).sum(-1).mean()) for _, y, _ in rows]
+            per_frame = [float((y**2).sum(-1).mean()) for _, y, _, _ in rows]
             firsts.append(next((i + 5 for i, v in enumerate(per_frame) if v > 0.1), None))
         print(f"{split}: mean-predictor loss {float(e.mean()):.4f}; top 0.1 % of particle-frames hold "
               f"{float(top[int(1e-3 * len(e))]):.2f} of it, top 1 % {float(top[int(1e-2 * len(e))]):.2f}; "
               f"particles within one radius of the bounds: {float(wall.double().mean()):.4f} of the particle-frames, "
               f"{float(e[wall].sum() / e.sum()):.2f} of the loss; first impact frame per trajectory {firsts}")
+        beyond = dist < half_dx
+        fastest = float(speed[beyond].max()) if bool(beyond.any()) else float("nan")
+        print(f"{split}: centres beyond a wall face (within dx/2 = {half_dx:g} m of the bounds): "
+              f"{float(beyond.double().mean()):.4f} of the particle-frames, "
+              f"{float(e[beyond].sum() / e.sum()):.2f} of the loss, fastest {fastest:.2f} m/s "
+              f"(all particles: {float(speed.max()):.2f} m/s)")
 
 
 def overfit(args) -> None:
@@ -152,11 +166,11 @@ def mlp(args) -> None:
     folder = DatasetFolder(args.data)
     train, _ = _targets(folder, "train", args.noise_std)
     valid, _ = _targets(folder, "valid", args.noise_std)
-    windows = [(x, y) for rows in train for x, y, _ in rows]
+    windows = [(x, y) for rows in train for x, y, _, _ in rows]
     xt = torch.cat([x for x, _ in windows])
     yt = torch.cat([y for _, y in windows])
-    xv = torch.cat([x for rows in valid for x, _, _ in rows])
-    yv = torch.cat([y for rows in valid for _, y, _ in rows])
+    xv = torch.cat([x for rows in valid for x, _, _, _ in rows])
+    yv = torch.cat([y for rows in valid for _, y, _, _ in rows])
     base = float((yv**2).sum(-1).mean())
     net = torch.nn.Sequential(torch.nn.Linear(xt.shape[1], 64), torch.nn.ReLU(), torch.nn.Linear(64, 64),
                               torch.nn.ReLU(), torch.nn.Linear(64, yt.shape[1]))
