@@ -64,8 +64,10 @@ def test_a_run_that_needed_wall_projections_or_lost_its_fluid_is_degraded():
     scene, sim = _small()
     calm = run(sim, scene.state, 10, frame_every=5)
     assert calm.status == "ok" and calm.findings == []
-    # thrown at the floor at 10 m/s: some particles pass the wall layer and are projected back
-    scene, sim = _small()
+    # thrown at the floor at 10 m/s against Akinci's softer wall term (the default "mirror"
+    # holds this): some particles pass the wall layers and are projected back
+    scene = torchsph.dam_break(dim=2, particles=(6, 8), boundary_pressure="akinci")
+    sim = scene.simulator()
     falling = scene.state.replace(velocities=torch.tensor([0.0, -10.0]).expand_as(scene.state.velocities).clone())
     hit = run(sim, falling, 20, frame_every=5)
     assert hit.status == "degraded" and hit.record.totals["wall_corrections"] > 0

@@ -13,7 +13,7 @@ COLUMN_HEIGHT = 0.6  # m: the hydrostatic column is nx x 2 nx particles at spaci
 
 
 
-def _settled_column(nx: int = 12, boundary_pressure: str = "akinci"):
+def _settled_column(nx: int = 12, boundary_pressure: str = "mirror"):
     """The 2D column of the hydrostatic tests (``nx`` x ``2 nx`` particles, 0.6 m high) after 300
     steps, with 50 more steps measured: ``(scene, per-step density errors, per-step iterations,
     {depth: mean p / (rho0 g depth)})``, the mean over the particles within one spacing of each depth."""
@@ -41,7 +41,7 @@ def _settled_column(nx: int = 12, boundary_pressure: str = "akinci"):
 _COLUMN = {}
 
 
-def settled_column(nx: int = 12, boundary_pressure: str = "akinci"):
+def settled_column(nx: int = 12, boundary_pressure: str = "mirror"):
     key = (nx, boundary_pressure)
     if key not in _COLUMN:
         _COLUMN[key] = _settled_column(nx, boundary_pressure)
@@ -50,11 +50,12 @@ def settled_column(nx: int = 12, boundary_pressure: str = "akinci"):
 
 def test_hydrostatic_column_pressure_and_density():
     """A 2D column (12 x 24 particles, 0.6 m) settles: every step's mean density error is below
-    the solver's own tolerance (eta = 0.2 %; measured mean 0.17 %, max 0.19996 %, at most 33 of
-    the 50 allowed iterations), and the pressure is within 5 % of rho g depth from 3 support
-    radii below the surface down to the floor region: measured p / (rho g d) = 0.971, 1.018,
-    1.033, 1.038 at d = 0.2 ... 0.5 m and 0.984 at 0.55 m (0.05 m, under one support radius,
-    above the floor). The bottom row is the next test.
+    the solver's own tolerance (eta = 0.2 %, at most 23 of the 50 allowed iterations measured),
+    and the pressure is within 5 % of rho g depth from 3 support radii below the surface down to
+    the bottom row: measured p / (rho g d) = 0.958, 0.970, 0.978, 1.002 at d = 0.2 ... 0.5 m,
+    1.010 at 0.55 m and 1.026 at the bottom row (the default "mirror" wall term: the floor pushes
+    back as a fluid neighbour at the same pressure would, so the bottom row needs no extra
+    compression; docs/walls.md).
 
     Tolerance mode: the fixed 3-iteration mode restarts p from zero each step and does not
     converge a deep column's pressure (see README, "Accuracy"). Viscosity 0.05 m^2/s damps the
@@ -66,67 +67,54 @@ def test_hydrostatic_column_pressure_and_density():
     assert tolerance == 0.002
     assert max(errors) < tolerance, max(errors)  # converged every step ...
     assert max(iterations) < sc.config.max_pressure_iterations  # ... and not by giving up
-    for d0 in (0.2, 0.3, 0.4, 0.5, 0.55):
+    for d0 in (0.2, 0.3, 0.4, 0.5, 0.55, 0.5875):
         assert abs(ratios[d0] - 1.0) < 0.05, (d0, ratios[d0])
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured: the bottom row against the Akinci floor carries 1.56 x rho g H (the rows "
-    "0.05 m up are within 2 %); Akinci's single mirrored wall term, which boundary_pressure='mirror' "
-    "fixes (next test; not yet the default)",
+    reason="measured: with Akinci's single mirrored wall term the bottom row carries 1.56 x rho g H "
+    "(the rows 0.05 m up are within 2 %); the default boundary_pressure='mirror' carries it (test above)",
 )
-def test_hydrostatic_pressure_of_the_bottom_row():
-    *_, ratios = settled_column()
+def test_akinci_wall_term_and_the_bottom_row():
+    *_, ratios = settled_column(boundary_pressure="akinci")
     assert abs(ratios[0.5875] - 1.0) < 0.1, ratios[0.5875]
 
 
 @pytest.mark.slow
 def test_hydrostatic_pressure_converges_with_resolution():
     """The same 0.6 m column at 6 x 12, 12 x 24 and 24 x 48 particles (spacing 50, 25, 12.5 mm):
-    the worst error of the mean pressure at depths 0.2-0.5 m against rho g depth. Measured:
-    10.4 %, 3.8 %, 3.7 % (at 0.4, 0.5 and 0.5 m). It falls by 2.7x from the coarsest column and
-    then stays near 4 %: the error left at the finer two is not a resolution error (the bottom
-    corner particles of this column carry spikes of up to 21 rho g H every 16 steps, issue 15's
-    corner question). Tolerances: the middle column at most half the coarse one's error, the
-    finest no worse than 5 %. A pressure force 10 % too strong (``PCISPHPressure.
-    _pressure_acceleration`` times 1.1, tried) fails them: 6.4 % at 6 x 12 and 7.2 % at 12 x 24.
+    the worst error of the mean pressure at depths 0.2-0.5 m against rho g depth. Measured with
+    the default "mirror" wall term: 8.4 %, 4.2 %, 1.2 % (at 0.5, 0.2 and 0.5 m): it halves or
+    better with each halving of the spacing (with Akinci's term it stalled near 4 %: 10.4, 3.8,
+    3.7 %). Tolerances: the finest below 2.5 % and below half the
+    middle one's, the middle below 6 %. A pressure force 10 % too strong
+    (``PCISPHPressure._pressure_acceleration`` times 1.1, tried) fails them: 6.8 %, 6.8 %, 8.8 %.
     """
     worst = {}
     for nx in (6, 12, 24):
         *_, ratios = settled_column(nx)
         worst[nx] = max(abs(ratios[d0] - 1.0) for d0 in (0.2, 0.3, 0.4, 0.5))
-    assert worst[12] < 0.5 * worst[6], worst
-    assert worst[24] < 0.05 and worst[12] < 0.05, worst
-
-
-def test_mirrored_wall_pressure_carries_the_bottom_row():
-    """``boundary_pressure="mirror"`` (the wall term in the symmetric pair form, docs/walls.md) removes
-    the artefact of the test above: the floor pushes back as a fluid neighbour at the same pressure
-    would, so the bottom row needs no extra compression. Measured: p / (rho g d) = 0.958, 0.970,
-    0.978, 1.002, 1.010 at d = 0.2 ... 0.55 m and 1.026 at the bottom row (Akinci's term: 1.556),
-    converged in at most 23 iterations (Akinci's: 33)."""
-    sc, errors, iterations, ratios = settled_column(boundary_pressure="mirror")
-    assert max(errors) < sc.config.pressure_tolerance, max(errors)
-    assert max(iterations) < sc.config.max_pressure_iterations
-    for d0 in (0.2, 0.3, 0.4, 0.5, 0.55, 0.5875):
-        assert abs(ratios[d0] - 1.0) < 0.05, (d0, ratios[d0])
+    assert worst[24] < 0.025 and worst[24] < 0.5 * worst[12], worst
+    assert worst[12] < 0.06, worst
 
 
 # Martin & Moyce (1952), n^2 = 2: MARTIN_MOYCE_N2_2 in torchsph/scene/surge_front.py (the data, the
 # run and the errors, shared with benchmarks/surge_front.py; docs/surge_front.md).
-# Measured with this code (dt 2 ms): the relative error of the front displacement Z - 1 against
-# the experiment's at the five data points T = 0.83, 1.22, 2.00, 2.55, 3.35:
-#   a = 0.1 m, dx = a/10: +45 %, +29 %, +8.5 %, +4.6 %, +2.2 %
-#   a = 0.1 m, dx = a/20: +37 %, +27 %, +10 %,  +5.9 %, +2.7 %
-#   a = 0.2 m, dx = a/10: +57 %, +37 %, +15 %,  +12 %,  +9.2 %
-#   a = 0.2 m, dx = a/20: +58 %, +40 %, +18 %,  +13 %,  +9.4 %   (dx = a/40: +42 %, +34 %, +18 %, +13 %, +9.4 %)
-# The simulated front leads everywhere (instantaneous release; the experiment's barrier took
-# time to lift), most at the start. Tolerances: from T = 2 on, -5 % to +25 % (7 points of
-# margin either side of the measured range); before, -5 % to +75 %. A gravity 20 % low fails
-# them (tried), as does any front that lags the experiment. Issue 15 owns closing the gap:
-# tighten these bands when it does; do not loosen them without a measurement. The causes, measured
-# at a = 0.25 and 1 m (benchmarks/surge_front.py): docs/surge_front.md.
+# Measured with this code (dt 2 ms, the default "mirror" wall term): the relative error of the
+# front displacement Z - 1 against the experiment's at the five data points T = 0.83, 1.22, 2.00,
+# 2.55, 3.35:
+#   a = 0.1 m, dx = a/10: +18.5 %, +14.8 %, +4.1 %, +1.1 %, -1.1 %
+#   a = 0.1 m, dx = a/20: +24.2 %, +18.4 %, +5.6 %, +2.8 %, +0.4 %
+#   a = 0.2 m, dx = a/10: +27.9 %, +22.1 %, +13.9 %, +11.0 %, +5.7 %
+#   a = 0.2 m, dx = a/20: +39.9 %, +32.3 %, +15.9 %, +11.7 %, +8.6 %
+# (with Akinci's wall term: +45/+29/+8.5/+4.6/+2.2, +37/+27/+10/+5.9/+2.7, +57/+37/+15/+12/+9.2 and
+# +58/+40/+18/+13/+9.4 %). The simulated front leads almost everywhere (instantaneous release; the
+# experiment's barrier took time to lift), most at the start. Tolerances: from T = 2 on, -5 % to
+# +25 %; before, -5 % to +75 %. A gravity 20 % low fails them (tried with Akinci's term), as does any front that lags
+# the experiment. Issue 15 owns closing the gap: tighten these bands when it does; do not loosen
+# them without a measurement. The causes, measured at a = 0.25 and 1 m (benchmarks/surge_front.py):
+# docs/surge_front.md.
 MARTIN_MOYCE_BANDS = [(0.0, 1.5, -0.05, 0.75), (1.5, 4.0, -0.05, 0.25)]  # T from, T to, low, high
 
 
@@ -179,6 +167,52 @@ def test_mirrored_wall_pressure_holds_the_2d_column_at_the_far_wall(mode):
     lo, hi = torch.tensor(sc.domain[0]), torch.tensor(sc.domain[1])
     outside = int((~((state.positions >= lo) & (state.positions <= hi)).all(1)).sum())
     assert outside == 0, outside
+
+
+@pytest.mark.parametrize(
+    "walls",
+    [
+        {},  # the defaults: "mirror" wall term, 2 wall layers in 3D
+        pytest.param({"boundary_pressure": "akinci", "boundary_layers": 1}, marks=pytest.mark.xfail(strict=True)),
+        pytest.param({"boundary_layers": 1}, marks=pytest.mark.xfail(strict=True)),
+    ],
+    ids=["defaults", "akinci-1-layer", "mirror-1-layer"],
+)
+def test_block_thrown_at_the_lid_stays_in_the_3d_tank(walls):
+    """A 6 x 6 x 6 block thrown up at 10 m/s into the lid of a 0.4 x 0.8 x 0.4 m tank, 100 steps with
+    the projection off (docs/walls.md, "Two wall layers in 3D"). Measured: 0 particles ever
+    outside with the defaults; 33 with Akinci's wall term on one layer (the walls before issue
+    15's fix; strict xfail), 7 with the mirrored term on one layer (strict xfail)."""
+    sc = torchsph.dam_break(dim=3, particles=(6, 6, 6), spacing=0.05, tank=(0.4, 0.8, 0.4), **walls)
+    up = torch.zeros_like(sc.state.velocities)
+    up[:, 1] = 10.0
+    sim = sc.simulator(enforce_domain=False, track_enstrophy=False)
+    outside = []
+    sim.run(sc.state.replace(velocities=up), 100, check_every=10,
+            callback=lambda step, st, d: outside.append(int(d["particles_outside"].max())))  # fmt: skip
+    assert max(outside) == 0, outside
+
+
+@pytest.mark.slow
+def test_reference_3d_dam_break_holds_without_the_projection():
+    """The 44,649-particle reference dam break, 1 s (500 steps) at the defaults with the wall
+    projection off: no particle outside the tank after any step (measured: 0; with Akinci's
+    wall term on one layer 2 are out by step 110, with the mirrored term on one layer the
+    first leaves at step 375, when the far-wall impact throws particles at 20-24 m/s), and the
+    peak speed below 25 m/s (measured 20.73 m/s at step 325; SPlisHSPlasH's PCISPH on the same
+    scene peaks at 23.27 m/s at step 300, docs/walls.md). About 3 minutes on 2 threads."""
+    sc = torchsph.dam_break(dim=3)
+    assert sc.state.num_particles == 44649
+    sim = sc.simulator(enforce_domain=False, track_enstrophy=False)
+    outside, peak = [], []
+
+    def record(step, st, d):
+        outside.append(int(d["particles_outside"].max()))
+        peak.append(float(d["max_speed"].max()))
+
+    sim.run(sc.state, 500, check_every=25, callback=record)
+    assert max(outside) == 0, outside
+    assert max(peak) < 25.0, max(peak)
 
 
 def test_small_3d_dam_break_runs_and_stays_in_tank():

@@ -1,4 +1,5 @@
-"""SPHConfig.boundary_pressure: the wall term of the PCISPH pressure acceleration (issue 15, docs/walls.md)."""
+"""The walls' defaults: ``SPHConfig.boundary_pressure`` (the wall term of the PCISPH pressure
+acceleration) and the number of box-wall layers (issue 15, docs/walls.md)."""
 
 import dataclasses
 
@@ -15,6 +16,18 @@ def compressed_scene():
     x = sc.state.positions
     x = 0.93 * x + 0.004 * (torch.rand(x.shape, generator=g, dtype=x.dtype) - 0.5) + 0.01
     return sc, sc.state.replace(positions=x)
+
+
+def test_defaults_are_the_mirrored_term_and_walls_that_fill_the_support_at_the_wall_face():
+    from torchsph.sph.boundary import layers_to_fill_support
+
+    assert SPHConfig(dim=3, spacing=0.05).boundary_pressure == "mirror"
+    # layer k sits (k + 0.5) spacings behind the wall face and matters while inside h
+    assert layers_to_fill_support(0.05, 0.1) == 2  # 3D default h = 2 spacings
+    assert layers_to_fill_support(0.02, 0.05) == 2  # 2D default h = 2.5 spacings
+    assert layers_to_fill_support(0.05, 0.15) == 3 and layers_to_fill_support(0.05, 0.06) == 1
+    sc = torchsph.dam_break(dim=3, particles=(4, 4, 4), spacing=0.05, tank=(0.3, 0.3, 0.3))
+    assert sc.boundary.num_particles == 10**3 - 6**3  # a 6^3 interior in two layers
 
 
 def test_unknown_boundary_pressure_is_refused():

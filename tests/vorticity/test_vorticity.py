@@ -599,32 +599,34 @@ def test_batched_scenes_with_vorticity_match_single_runs():
 
 
 def test_vorticity_changes_the_flow_and_eps_zero_does_not():
-    """Confinement feeds the vortices: after 30 steps of the 8 x 10 block (k_deform 0: every
-    occupied cell confined) the kinetic energy is 19.26 J/m against 18.31 without (+5 %) and the
-    enstrophy 0.0546 against 0.0147 (3.7 x). A confinement of the wrong sign or strength fails
-    the bounds (+2 % energy, 2 x enstrophy); eps = 0 is the plain solver bit for bit."""
-    plain = dam_break(dim=2, particles=(8, 10), spacing=0.05, tank=(1.0, 0.8), dtype=torch.float64)
-    sim = plain.simulator()
-    ref = sim.run(plain.state, 30)
-    off = _run_with(VorticityConfig(eps=0.0))
-    on = _run_with(VorticityConfig(k_deform=0.0))
+    """Confinement feeds the vortices: over 30 steps of the 8 x 10 block (k_deform 0: every
+    occupied cell confined) the kinetic energy averaged over the steps is 2.4 % above the
+    plain run's and the SPH enstrophy 2.2 x (measured with the default "mirror" walls; with
+    "akinci" 4.7 % and 3.0 x). The averages, not the last step: at step 30 the front meets the
+    far wall and both runs lose their extra energy there. A confinement of the wrong sign or
+    strength fails the bounds (+1.5 % energy, 1.8 x enstrophy); eps = 0 is the plain solver
+    bit for bit."""
+    ref, (e_ref, w_ref) = _history(None)
+    off, _ = _history(VorticityConfig(eps=0.0))
+    _, (e_on, w_on) = _history(VorticityConfig(k_deform=0.0))
     assert torch.allclose(off.positions, ref.positions, atol=1e-12)
-    (e_ref, w_ref), (e_on, w_on) = (_energy_and_enstrophy(sim, st) for st in (ref, on))
-    assert e_on > 1.02 * e_ref, (e_on, e_ref)
-    assert w_on > 2.0 * w_ref, (w_on, w_ref)
+    assert e_on.mean() > 1.015 * e_ref.mean(), (e_on.mean(), e_ref.mean())
+    assert w_on.mean() > 1.8 * w_ref.mean(), (w_on.mean(), w_ref.mean())
 
 
-def _energy_and_enstrophy(sim, state):
-    """Kinetic energy (J/m) and SPH enstrophy (the diagnostic) of ``state``, one step measured alike."""
+def _history(vort, steps: int = 30):
+    """The 8 x 10 block run ``steps`` steps: its last state, and per step the kinetic energy
+    (J/m) and the SPH enstrophy (the diagnostic, measured alike with and without confinement)."""
     from torchsph.vorticity import enstrophy
 
-    ke = float(0.5 * (state.masses * (state.velocities**2).sum(1)).sum())
-    return ke, float(enstrophy(sim.step_context(state.replace(vorticity=None))))
-
-
-def _run_with(vort):
     sc = dam_break(dim=2, particles=(8, 10), spacing=0.05, tank=(1.0, 0.8), dtype=torch.float64, vorticity=vort)
-    return sc.simulator().run(sc.state, 30)
+    sim, state = sc.simulator(), sc.state
+    energy, ens = [], []
+    for _ in range(steps):
+        state, _ = sim(state)
+        energy.append(0.5 * (state.masses * (state.velocities**2).sum(1)).sum())
+        ens.append(enstrophy(sim.step_context(state.replace(vorticity=None))))
+    return state, (torch.stack(energy), torch.stack(ens))
 
 
 def test_cli_vorticity_flags(tmp_path, capsys):

@@ -58,7 +58,8 @@ def dam_break(
         spacing: particle spacing in m.
         tank: tank interior size per axis in m; default ``(4.0, 3.0, 1.8)`` / ``(4.0, 3.0)``.
         boundary_layers: layers of wall particles; default: enough to fill the kernel
-            support (1 in 3D at h = 2 spacing, 2 in 2D at h = 2.5 spacing).
+            support of a particle at the wall face (2 at the default h of 2 spacings in 3D
+            and 2.5 in 2D).
         config_overrides: any :class:`SPHConfig` field (dt, viscosity, ...).
     """
     check_positive("spacing", spacing)

@@ -9,7 +9,7 @@ TOML layout (every section and key optional unless noted; SI units)::
     [domain]                 # the tank: box walls around [lo, lo + size]
     lo = [0.0, 0.0, 0.0]
     size = [0.6, 0.9, 0.6]   # required
-    boundary_layers = 1      # default: enough to fill the kernel support
+    boundary_layers = 2      # default: enough to fill the support at the wall face
 
     [material]               # SPHConfig's rest_density and viscosity
     rest_density = 1000.0    # kg/m^3
@@ -78,6 +78,7 @@ import torch
 
 from ..errors import check_particles, check_positive
 from ..simulator.config import SPHConfig
+from ..sph.boundary import layers_to_fill_support
 from ..vorticity.config import VorticityConfig
 
 
@@ -375,7 +376,7 @@ class SceneSpec:
             end = self.duration if e.end_time is None else float(e.end_time)
             out[f"emitters[{i}]"] = float(e.capacity or max(per_layer, rate * (end - float(e.start_time))))
         cells = [max(1, round(s / sp)) for s in self.domain.size]
-        layers = self.domain.boundary_layers or math.ceil(self.config.support_radius / sp)
+        layers = self.domain.boundary_layers or layers_to_fill_support(sp, self.config.support_radius)
         out["domain (walls)"] = math.prod(n + 2 * layers for n in cells) - math.prod(cells)
         return out
 

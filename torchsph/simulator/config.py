@@ -60,14 +60,15 @@ class SPHConfig:
             the prototype lattice's gradient moment (:mod:`torchsph.sph.pcisph`), so that
             pressures come out physical; ``False`` gives the uncorrected SPH gradient.
         boundary_pressure: the wall term of the pressure acceleration (Akinci boundary
-            particles, :mod:`torchsph.sph.pcisph`). ``"akinci"`` (default, Akinci et al. 2012 and
-            SPlisHSPlasH): ``-sum_b Psi_b p_i / rho_i^2 grad W_ib``, the wall particle mirrors the
-            fluid particle's pressure into one term. ``"mirror"``: the wall particle takes part in
-            the symmetric pair form as a fluid neighbour at the mirrored pressure ``p_b = p_i``
-            would, ``-sum_b Psi_b (p_i / rho_i^2 + p_b / rho_i^2) grad W_ib`` (twice the
-            ``"akinci"`` term; densities unchanged). On lattice walls with lattice volumes it makes
-            the wall push back as the fluid would, which removes the jet up the back wall of the 3D
-            dam break with the projection off (docs/walls.md).
+            particles, :mod:`torchsph.sph.pcisph`). ``"mirror"`` (default): the wall particle
+            takes part in the symmetric pair form as a fluid neighbour at the mirrored pressure
+            ``p_b = p_i`` would, ``-sum_b Psi_b (p_i / rho_i^2 + p_b / rho_i^2) grad W_ib``
+            (densities unchanged). On lattice walls with lattice volumes the wall then pushes
+            back as the fluid it replaces would; with it the walls hold every built-in scene
+            without the projection (docs/walls.md). ``"akinci"`` (Akinci et al. 2012 and
+            SPlisHSPlasH): ``-sum_b Psi_b p_i / rho_i^2 grad W_ib``, the wall particle mirrors
+            the fluid particle's pressure into one term, half the ``"mirror"`` term: on lattice
+            walls it lets splash particles sink into the wall and jet along it.
         density_reference: what the PCISPH density error is measured against.
             ``"rest"`` (default): ``rho* - rho0``, pressures clamped at >= 0 (free
             surfaces). ``"mean"``: ``rho* - mean(rho*)`` over the active particles of each
@@ -106,7 +107,7 @@ class SPHConfig:
     neighbor_backend: str = "auto"
     density_kernel: str = "spiky"
     pressure_gradient_correction: bool = True
-    boundary_pressure: str = "akinci"
+    boundary_pressure: str = "mirror"
     density_reference: str = "rest"
     vorticity: object | None = None
     periodic: tuple[bool, ...] | None = None

@@ -2,7 +2,9 @@
 
 A wall is represented by static particles with "mass" ``Psi_b = rho0 * V_b``. The
 fluid sees them in its density (``sum_b Psi_b W_ib``) and in its pressure force
-(``-sum_b Psi_b p_i / rho_i^2 grad W_ib``, i.e. the wall mirrors the fluid pressure).
+(Akinci: ``-sum_b Psi_b p_i / rho_i^2 grad W_ib``, the wall mirrors the fluid pressure;
+torchsph's default counts that mirrored pressure in the symmetric pair form, twice that
+term: ``SPHConfig.boundary_pressure``).
 
 Two ways to get the volumes ``V_b``:
 
@@ -78,12 +80,16 @@ def box_wall_points(lo, hi, spacing: float, layers: int = 2, dtype=torch.float32
 
 
 def layers_to_fill_support(spacing: float, support_radius: float) -> int:
-    """Wall layers a fluid particle half a spacing off the wall needs to see a full lattice.
+    """Wall layers a fluid particle that has reached the wall face needs to see a full lattice.
 
-    Layer ``k`` (0-based) lies ``(k + 1) * spacing`` from such a particle; it matters while
-    that is below the support radius.
+    Layer ``k`` (0-based) lies ``(k + 0.5) * spacing`` behind the wall face; it matters while
+    that is below the support radius. That gives 2 layers both at ``h = 2 spacing`` (3D
+    default) and at ``h = 2.5 spacing`` (2D default). A particle at rest, half a spacing
+    off the face, needs one layer fewer in 3D, but splash particles are pushed to the face:
+    with that one layer, particles thrown at the far wall of the 3D dam break at about
+    20 m/s leave the tank (docs/walls.md, "Two wall layers in 3D").
     """
-    return max(1, math.ceil(support_radius / spacing - 1.0 - 1e-9))
+    return max(1, math.ceil(support_radius / spacing - 0.5 - 1e-9))
 
 
 def boundary_particles(

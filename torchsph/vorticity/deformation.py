@@ -122,7 +122,7 @@ def closed_form_eigenvalues(a: torch.Tensor) -> torch.Tensor:
     return torch.where(isotropic[..., None], q[..., None].expand_as(out), out)
 
 
-def resolve_eigen_solver(solver: str, device: torch.device) -> str:
+def resolve_eigen_solver(solver: str) -> str:
     """``"auto"`` -> ``"closed_form"`` on every device (no host synchronisation; module docstring)."""
     if solver == "auto":
         return "closed_form"
@@ -149,7 +149,7 @@ def cell_eigenvalues(
     # Occupied cells first, in cell order; the tail of the buffer is empty cells (Cov = 0).
     order = torch.argsort((~occupied).to(torch.int8), stable=True)[:cap]
     batch = cov[order]
-    if resolve_eigen_solver(solver, cov.device) == "eigvalsh":
+    if resolve_eigen_solver(solver) == "eigvalsh":
         lam = torch.linalg.eigvalsh(batch)
     else:
         lam = closed_form_eigenvalues(batch)
