@@ -340,7 +340,7 @@ class Simulator(nn.Module):
         when the tables still overflow after they were grown to what the search asked for: a
         bounded loop, so a state no size can hold fails instead of spinning.
         """
-        for round_ in range(self._MAX_FIT_ROUNDS):
+        for _ in range(self._MAX_FIT_ROUNDS):
             fluid, solid = self._tables(state)
             needs = {
                 "fluid_neighbors_max": fluid.max_count(),
@@ -349,7 +349,8 @@ class Simulator(nn.Module):
                 "boundary_candidates_max": fluid.max_count().new_zeros(()) if solid is None else solid.max_candidates,
             }
             overflow = bool(fluid.overflow) or (solid is not None and bool(solid.overflow))
-            self._grow(needs, overflow, headroom, shrink=shrink and round_ == 0 and not overflow)
+            # an overflowed table's counts are truncated: grow on them, shrink only on exact needs
+            self._grow(needs, overflow, headroom, shrink=shrink and not overflow)
             if not overflow:
                 break
         else:
