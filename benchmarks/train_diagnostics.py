@@ -5,6 +5,7 @@
     python benchmarks/train_diagnostics.py checkpoints RUN [--data DATA]
     python benchmarks/train_diagnostics.py clean-vs-noisy RUN [--data DATA]
     python benchmarks/train_diagnostics.py mlp --data DATA [--batch window|iid] [--particles 430] [--steps 3000]
+    python benchmarks/train_diagnostics.py smoothness --data DATA
 
 ``DATA`` is a dataset folder of ``datasets/water_drop_bench_2d.toml``; ``RUN`` a run folder of
 ``benchmarks/train.py`` (its ``config.json`` and ``checkpoints/``). One thread throughout.
@@ -28,6 +29,12 @@
   step as the benchmark's GNS: ``--batch window`` takes every particle of one training window
   per step (what the GNS sees at ``train.batch_size = 1``), ``--batch iid`` draws
   ``--particles`` particle-frames at random from all windows. Prints the validation loss ratio.
+* ``smoothness``: how much of the one-step target a model could predict from the target's own
+  history, per split, as fractions of the mean predictor's loss: predicting the previous
+  frame's acceleration, the best global linear combination of the previous 4 (least squares,
+  per split) and the part the centred 5-frame mean leaves (the variance on time scales of
+  one or two frames: wall impacts, splash and pressure jitter). A model that learns only the
+  smooth part of the target cannot get its loss ratio below the last figure.
 """
 
 from __future__ import annotations
@@ -194,17 +201,45 @@ def mlp(args) -> None:
             print(f"step {step}: validation loss ratio {ratio:.3f} ({args.batch} batches)", flush=True)
 
 
+def smoothness(args) -> None:
+    folder = DatasetFolder(args.data)
+    for split in ("train", "valid", "test"):
+        try:
+            windows, _ = _targets(folder, split, args.noise_std)
+        except FileNotFoundError:  # a dataset without this split
+            continue
+        series = [torch.stack([y for _, y, _, _ in rows]).double() for rows in windows if len(rows) >= 9]
+        if not series:
+            continue
+        total = sum(float((a[4:] ** 2).sum()) for a in series)  # (T, N, dim); frames from the 5th on
+        previous = sum(float(((a[4:] - a[3:-1]) ** 2).sum()) for a in series)
+        lags = torch.cat([torch.stack([a[4 - k : a.shape[0] - k] for k in range(1, 5)], -1).reshape(-1, 4)
+                          for a in series])
+        now = torch.cat([a[4:].reshape(-1) for a in series])
+        coef = torch.linalg.lstsq(lags, now[:, None]).solution
+        linear = float(((lags @ coef)[:, 0] - now).square().sum())
+        high = 0.0
+        for a in series:
+            box = sum(a[k : a.shape[0] - 4 + k] for k in range(5)) / 5  # centred on frames 2 .. T-3
+            high += float(((a[2:-2] - box) ** 2)[2:].sum())
+        high_total = sum(float((a[4:-2] ** 2).sum()) for a in series)
+        print(f"{split}: mean-predictor loss {total / sum(a[4:].numel() / a.shape[-1] for a in series):.4f}; "
+              f"as fractions of it: previous acceleration {previous / total:.3f}, best linear in the last 4 "
+              f"{linear / total:.3f} (coefficients {[round(float(c), 3) for c in coef[:, 0]]}), left by the "
+              f"centred 5-frame mean {high / high_total:.3f}")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="what", required=True)
     for name, fn in (("energy", energy), ("overfit", overfit), ("checkpoints", checkpoints),
-                     ("clean-vs-noisy", clean_vs_noisy), ("mlp", mlp)):
+                     ("clean-vs-noisy", clean_vs_noisy), ("mlp", mlp), ("smoothness", smoothness)):
         s = sub.add_parser(name)
         s.set_defaults(fn=fn)
         if name in ("checkpoints", "clean-vs-noisy"):
             s.add_argument("run")
-        s.add_argument("--data", required=name in ("energy", "overfit", "mlp"), default=None)
-        if name in ("energy", "mlp"):
+        s.add_argument("--data", required=name in ("energy", "overfit", "mlp", "smoothness"), default=None)
+        if name in ("energy", "mlp", "smoothness"):
             s.add_argument("--noise-std", type=float, default=3e-4,
                            help="m per frame, only in the normalisation (as the benchmark config)")
         if name == "overfit":
