@@ -20,6 +20,7 @@ import statistics
 import time
 
 import torch
+from _args import particles_per_axis
 
 import torchsph
 from torchsph.vorticity import VorticityConfig
@@ -28,7 +29,12 @@ from torchsph.vorticity import VorticityConfig
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--layers", type=int, nargs="+", default=[1, 2], help="wall layer counts to compare")
-    p.add_argument("--particles", default="33x41x33", help="fluid particles per axis at 0.05 m (default 44,649)")
+    p.add_argument(
+        "--particles",
+        type=particles_per_axis,
+        default="33x41x33",
+        help="fluid particles per axis at 0.05 m (default 44,649)",
+    )
     p.add_argument("--vorticity", action="store_true", help="with multi-level vorticity (VorticityConfig())")
     p.add_argument("--warmup", type=int, default=3, help="steps before timing")
     p.add_argument("--steps", type=int, default=4, help="timed steps per round")
@@ -38,12 +44,9 @@ def main() -> None:
     if any(n < 1 for n in args.layers):
         p.error(f"--layers must be >= 1, got {args.layers}")
     torch.set_num_threads(args.threads)
-    try:
-        particles = tuple(int(n) for n in args.particles.lower().split("x"))
-    except ValueError:
-        particles = ()
-    if len(particles) != 3 or min(particles) < 1:
-        p.error(f"--particles must be three positive integers such as 33x41x33, got {args.particles!r}")
+    particles = args.particles
+    if len(particles) != 3:
+        p.error(f"--particles needs three counts (a 3D scene), got {particles}")
     vorticity = VorticityConfig() if args.vorticity else None
     runs = {}
     for layers in args.layers:

@@ -18,30 +18,6 @@ from torchsph.sph.kernels import poly6, spiky, spiky_constant, spiky_from_square
 H = 0.1
 
 
-@pytest.fixture
-def compiled(monkeypatch, device):
-    """Fused ops on ``device``: skips (with the reason) when the extension cannot be built."""
-    if backends.requested_backend() == "torch":
-        pytest.skip("TORCHSPH_NEIGHBOR_BACKEND=torch: compiled kernels are off")
-    monkeypatch.setenv(backends.BACKEND_ENV, "auto")
-    try:
-        ext = backends.extension_for(torch.device(device))
-    except Exception as exc:  # pragma: no cover - depends on the machine
-        pytest.skip(f"compiled extension unavailable: {exc}")
-    if ext is None:
-        pytest.skip(f"compiled extension unavailable on {device}")
-    return monkeypatch
-
-
-def _reference(monkeypatch, fn):
-    """``fn()`` with the compiled kernels switched off (the reference sums run)."""
-    monkeypatch.setenv(backends.BACKEND_ENV, "torch")
-    try:
-        return fn()
-    finally:
-        monkeypatch.setenv(backends.BACKEND_ENV, "auto")
-
-
 def _scene(kind: str, device="cpu", dtype=torch.float64, n=700, seed=0):
     """Positions, table, box, masses, velocities, q and a boundary set of one test scene.
 
@@ -141,7 +117,7 @@ SCENES = ["3d", "2d-periodic", "3d-periodic-y"]
 
 
 @pytest.mark.parametrize("kind", SCENES)
-def test_values_and_gradients_match_reference(compiled, device, kind):
+def test_values_and_gradients_match_reference(reference, device, kind):
     """float64: fused sums and their input gradients equal the reference's (autograd of the torch sums)."""
     x, table, box, values, xb, btable = _scene(kind, device)
     g = torch.Generator().manual_seed(5)
@@ -151,7 +127,7 @@ def test_values_and_gradients_match_reference(compiled, device, kind):
             xs = {k: t.clone().requires_grad_(k in wrt) for k, t in values.items()}
             xs["x"] = x.clone().requires_grad_(True)
             fn = _sums(xs["x"], xs, table, box, xb, btable)[name]
-            out, pairs = _reference(compiled, fn) if mode == "reference" else fn()
+            out, pairs = reference(fn) if mode == "reference" else fn()
             if mode == "fused":
                 _assert_fused(pairs, name)
             if weight is None:
@@ -167,17 +143,17 @@ def test_values_and_gradients_match_reference(compiled, device, kind):
             torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9 * b.abs().max().item(), msg=f"{name} d/d{k}")
 
 
-def test_float32_matches_reference(compiled, device):
+def test_float32_matches_reference(reference, device):
     x, table, box, values, xb, btable = _scene("3d", device, dtype=torch.float32)
     for name, fn in _sums(x, values, table, box, xb, btable).items():
-        ref, _ = _reference(compiled, fn)
+        ref, _ = reference(fn)
         got, pairs = fn()
         _assert_fused(pairs, name)
         assert got.dtype == torch.float32
         torch.testing.assert_close(got, ref, rtol=2e-5, atol=2e-5 * ref.abs().max().item(), msg=name)
 
 
-def test_fused_path_builds_no_pair_tensor(compiled, device):
+def test_fused_path_builds_no_pair_tensor(compiled, reference, device):
     """The fused sums never touch PairGeometry's cached per-pair tensors; the reference does."""
     x, table, box, values, xb, btable = _scene("3d", device, n=300)
     fluid = pair_geometry(x, x, table, H, box)
@@ -193,7 +169,7 @@ def test_fused_path_builds_no_pair_tensor(compiled, device):
     pairsum.pressure_sum(bound, values["q"], values["mb"])
     for p in (fluid, bound):
         assert not {"x_ij", "r", "r2", "grad_w"} & set(vars(p))
-    _reference(compiled, lambda: pairsum.density_sum(fluid, values["mass"], spiky_from_squared))
+    reference(lambda: pairsum.density_sum(fluid, values["mass"], spiky_from_squared))
     assert "r2" in vars(fluid)
 
 
@@ -210,7 +186,7 @@ def _saved_bytes(fn):
     return out, saved
 
 
-def test_saved_for_backward_is_order_n(compiled, device):
+def test_saved_for_backward_is_order_n(compiled, reference, device):
     """A density + pressure computation saves only (N,)- and (N, dim)-sized tensors besides the table.
 
     The same count on the reference shows what is avoided: it saves (N, K, ...) per-pair tensors.
@@ -241,7 +217,7 @@ def test_saved_for_backward_is_order_n(compiled, device):
     total = sum(t.numel() * t.element_size() for t in saved if t.untyped_storage().data_ptr() not in tables)
     assert total <= 40 * n * 8  # a few dozen O(N) float64 tensors at most
     out.backward()
-    ref_out, ref_saved = _reference(compiled, lambda: _saved_bytes(step))
+    ref_out, ref_saved = reference(lambda: _saved_bytes(step))
     assert per_pair(ref_saved)  # the check is not vacuous
     torch.testing.assert_close(out.detach(), ref_out.detach(), rtol=1e-10, atol=0)
 
@@ -341,7 +317,7 @@ def test_unsupported_calls_fall_back(compiled, device):
     assert not pairsum.fused_available(pairs, v["mass"].float())
 
 
-def test_spiky_density_at_zero_distance(compiled, device):
+def test_spiky_density_at_zero_distance(compiled, reference, device):
     """Coincident particles: r2 = 0 pairs give W(0) and a zero gradient, as in the reference."""
     x = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.05, 0.0, 0.0]], dtype=torch.float64)
     table = _table_to(find_neighbors(x, x, H, 8, 64, backend="torch"), device)
@@ -353,7 +329,7 @@ def test_spiky_density_at_zero_distance(compiled, device):
         xx = x.clone().requires_grad_(True)
         pairs = pair_geometry(xx, xx, table, H)
         run = lambda pairs=pairs: pairsum.density_sum(pairs, m, spiky_from_squared)  # noqa: E731
-        rho = run() if mode == "fused" else _reference(compiled, run)
+        rho = run() if mode == "fused" else reference(run)
         (gx,) = torch.autograd.grad((rho * torch.arange(1.0, 4.0, dtype=rho.dtype, device=device)).sum(), xx)
         results.append((rho.detach(), gx))
     w = spiky(torch.tensor([0.0, 0.05], dtype=torch.float64), H, 3)
@@ -365,11 +341,13 @@ def test_spiky_density_at_zero_distance(compiled, device):
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("nvcc") is None, reason="nvcc not installed")
-def test_pairs_cuda_source_compiles(tmp_path):
-    """The CUDA pair kernels compile with nvcc against this torch's headers (they run only on a GPU)."""
+@pytest.mark.parametrize("op", ["pairs", "grid"])
+def test_cuda_source_compiles(tmp_path, op):
+    """The CUDA pair and grid-transfer kernels compile with nvcc against this torch's headers
+    (they run only on a GPU)."""
     from torch.utils.cpp_extension import include_paths
 
-    src = build.SOURCE_DIR / "pairs" / "pairs_cuda.cu"
+    src = build.SOURCE_DIR / op / f"{op}_cuda.cu"
     assert src in build.CUDA_SOURCES
     inc = [f"-I{p}" for p in include_paths() + [sysconfig.get_paths()["include"]]]
     cmd = ["nvcc", "-std=c++17", "-O1", "-c", str(src), "-o", str(tmp_path / "p.o"), "-Xcompiler", "-fPIC"]

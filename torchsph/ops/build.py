@@ -34,8 +34,10 @@ import torch
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
 SOURCE_DIR = PACKAGE_DIR / "csrc"
 #: Sources of each extension: one folder per op under ``csrc/``, plus the shared headers.
-CPU_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cpu.cpp", SOURCE_DIR / "pairs" / "pairs_cpu.cpp"]
-CUDA_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cuda.cu", SOURCE_DIR / "pairs" / "pairs_cuda.cu"]
+CPU_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cpu.cpp", SOURCE_DIR / "pairs" / "pairs_cpu.cpp",
+               SOURCE_DIR / "grid" / "grid_cpu.cpp"]
+CUDA_SOURCES = [SOURCE_DIR / "neighbors" / "neighbors_cuda.cu", SOURCE_DIR / "pairs" / "pairs_cuda.cu",
+                SOURCE_DIR / "grid" / "grid_cuda.cu"]
 #: Compiler flags of each CPU instruction set (every AVX2 CPU also has POPCNT).
 ISA_FLAGS = {"avx2": ["-mavx2", "-mpopcnt"], "baseline": []}
 #: File name patterns of the kernel sources and headers (shipped as package data).

@@ -61,7 +61,9 @@ class VorticityConfig:
         weight: particle-to-grid weight: ``"trilinear"`` (default), ``"box"`` or
             ``"distance"`` (the paper's literal ``d_i``).
         scatter: ``"auto"`` (torch-scatter when installed, else native), ``"native"``
-            (``Tensor.scatter_add`` / ``index_add``) or ``"torch_scatter"``.
+            (``Tensor.scatter_add`` / ``index_add``) or ``"torch_scatter"``: the sums of the
+            torch path. Where the compiled kernels run, the trilinear P2G and the PCA's cell
+            moments use the fused ops of :mod:`torchsph.ops.grid` instead, whatever this says.
         box: optional ``(lo, hi)`` box the grids span; default: the simulation domain.
         eigen_solver: ``"auto"`` (the closed form on every device: faster than
             ``torch.linalg.eigvalsh`` on the CPU, which also synchronises a CUDA device),

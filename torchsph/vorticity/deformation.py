@@ -42,6 +42,8 @@ import math
 
 import torch
 
+from ..ops import grid as grid_ops
+from . import transfer
 from .grid import GridLevel
 from .p2g import scatter_sum
 
@@ -79,13 +81,19 @@ def cell_covariance(
 
     Returns:
         ``(cov, count)``: ``(M, dim, dim)`` in m^2 and ``(M,)`` particle counts.
+
+    One fused ``torchsph::grid_cell_moments`` op where the compiled kernels run (nothing per
+    particle materialised), else the torch reference below (tested equal).
     """
     x = positions.detach()
+    on = active.to(x.dtype)
+    size = num_scenes * level.num_cells
+    if transfer.fused_available(x, on):
+        moments = grid_ops.grid_cell_moments(x, scene, on, int(num_scenes), *transfer.grid_args(level))
+        return moments[:, 1:].reshape(size, level.dim, level.dim), moments[:, 0]
     cell = level.cell_of(x)
     keys = level.flat(cell, scene)
-    on = active.to(x.dtype)
     d = level.offset_from_center(x, cell) * on[:, None]
-    size = num_scenes * level.num_cells
     cov = scatter_sum(d[:, :, None] * d[:, None, :], keys, size)
     return cov, scatter_sum(on, keys, size)
 

@@ -25,6 +25,7 @@ from torch import nn
 
 from ..sph.context import StepContext
 from ..timing import NO_TIMER
+from . import transfer
 from .config import VorticityConfig
 from .confinement import confinement_acceleration
 from .curl import grid_curl
@@ -238,15 +239,6 @@ class MultiLevelVorticity(nn.Module):
         )
         return new, eig.overflow
 
-    @staticmethod
-    def interpolate(field: torch.Tensor, stencil: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
-        """Trilinear interpolation of a level's ``(M, c)`` field to ``(N, c)`` particles
-        through its stencil ``(keys, weights)``, both ``(N, 2**dim)``."""
-        keys, w = stencil
-        # One fused weighted gather-sum (differentiable in both the field and the weights);
-        # field[keys] would materialise the (N, 2**dim, c) corner values first.
-        return nn.functional.embedding_bag(keys, field, per_sample_weights=w, mode="sum")
-
     def forward(
         self, ctx: StepContext, vstate: VorticityState, timer=NO_TIMER
     ) -> tuple[torch.Tensor, VorticityState, VorticityDiagnostics]:
@@ -259,13 +251,15 @@ class MultiLevelVorticity(nn.Module):
         levels, per_level, overflow = [], [], torch.zeros((), dtype=torch.bool, device=st.positions.device)
         for k, g in enumerate(self.grids):
             lv = vstate.levels[k]
-            # One stencil per level and step serves the P2G scatter and the transfer back.
-            stencil = g.trilinear_stencil(st.positions, st.batch)
+            # The torch path computes one stencil per level and step for the P2G scatter and
+            # the transfer back; the fused ops compute theirs in registers.
+            fused = transfer.fused_available(st.positions, st.velocities)
+            stencil = None if fused else g.trilinear_stencil(st.positions, st.batch)
             if st.step % g.interval == 0:
                 lv, over = self.refresh_level(k, ctx, lv, vstate.num_scenes, timer, stencil)
                 overflow = overflow | over
             levels.append(lv)
-            per_level.append(self.interpolate(lv.vorticity.to(st.positions.dtype), stencil))
+            per_level.append(transfer.gather(g, st.positions, st.batch, lv.vorticity.to(st.positions.dtype), stencil))
             timer.lap("vorticity_g2p")
         total = torch.stack(per_level).sum(0)
         acc = confinement_acceleration(

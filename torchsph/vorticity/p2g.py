@@ -11,12 +11,12 @@ default is the usual tent weight that falls with distance:
 * ``"distance"``: the literal ``w = |x_i - c|`` over the particles inside the cell; a cell
   whose particles all sit exactly on its centre (zero total weight) takes the box mean.
 
-Sums go through :func:`scatter_sum`: ``Tensor.scatter_add`` (1-D values) or
-``Tensor.index_add`` (rows) natively, or ``torch_scatter.scatter`` when that optional
-package is installed and selected; both give the same numbers (tested). The trilinear
-scatter sums one component at a time over the corner-major stencil: 1-D scatters of
-``(2**dim * N,)`` values, about 2x faster on the CPU than scattering ``(2**dim * N, dim)``
-rows, whose per-row loop dominates. Everything is differentiable with respect to the
+The trilinear sums go through :func:`torchsph.vorticity.transfer.scatter`: the fused
+``torchsph::grid_scatter`` op where the compiled kernels run, else the torch reference on
+the stencil. Other sums (and the reference) go through :func:`scatter_sum`:
+``Tensor.scatter_add`` (1-D values) or ``Tensor.index_add`` (rows) natively, or
+``torch_scatter.scatter`` when that optional package is installed and selected; both give
+the same numbers (tested). Everything is differentiable with respect to the
 velocities (and, for ``"trilinear"``, the positions).
 """
 
@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from ..ops.backends import torch_scatter_available
+from . import transfer
 from .grid import GridLevel
 
 
@@ -83,7 +84,7 @@ class ParticleToGrid(nn.Module):
             active: ``(N,)`` bool; inactive particles contribute nothing.
             scene: optional ``(N,)`` int64 scene index; ``num_scenes`` scenes in all.
             stencil: ``level.trilinear_stencil(positions, scene)`` when the caller has it
-                already (the trilinear weight reuses it instead of recomputing it).
+                already (the torch path of the trilinear weight reuses it).
 
         Returns:
             ``(u, weight_sum)``: ``(num_scenes * num_cells, dim)`` cell velocities in m/s
@@ -93,15 +94,13 @@ class ParticleToGrid(nn.Module):
         size = num_scenes * level.num_cells
         on = active.to(velocities.dtype)
         if self.weight == "trilinear":
-            keys, w = level.trilinear_stencil(positions, scene) if stencil is None else stencil
-            # Corner-major (2**dim, N): the stencil's own storage, so flattening copies nothing.
-            keys, w = keys.t(), w.t() * on
-            flat_keys = keys.reshape(-1)
-            wsum = scatter_sum(w.reshape(-1), flat_keys, size, self.scatter)
-            num = torch.stack(
-                [scatter_sum((w * velocities[:, c]).reshape(-1), flat_keys, size, self.scatter)
-                 for c in range(velocities.shape[1])], 1,
+            # Sums of w v and of w in one transfer (transfer.scatter: the fused op or the reference).
+            values = torch.cat([velocities * on[:, None], on[:, None]], 1)
+            sums = transfer.scatter(
+                level, positions, scene, values, num_scenes, stencil,
+                lambda src, index, n: scatter_sum(src, index, n, self.scatter),
             )  # fmt: skip
+            num, wsum = sums[:, :-1], sums[:, -1]
         else:
             cell = level.cell_of(positions)
             keys = level.flat(cell, scene)

@@ -2,42 +2,19 @@
 // function of an op code (sph_kernels.h) over every query row, rows split into contiguous
 // chunks, one per thread. Contract and formulas: torchsph/ops/pairs.py and sph_kernels.h.
 //
-// Threads: short-lived std::threads, as many as torch.get_num_threads() (at least 2048 rows
-// each), joined before returning: no OpenMP, no thread waits by spinning. As in
-// neighbors_cpu.cpp, the kernel starts no torch parallel op (outputs are allocated empty and
-// every element is written by its row), so torch's OpenMP workers stay asleep.
+// Threads: common/parallel.h (at least 2048 rows each). The outputs are allocated empty and
+// every element is written by its row, so no fill starts a torch parallel op.
 //
 // Registered with the dispatcher under the extension's own namespace
 // (torch.ops.<extension name>.pair_sum_cpu), so the file needs no pybind module of its own
 // beside the neighbour kernel's in the same extension.
-#include <ATen/Parallel.h>
 #include <torch/extension.h>
 #include <torch/library.h>
 
-#include <algorithm>
-#include <thread>
 #include <vector>
 
+#include "common/parallel.h"
 #include "pairs/pair_call.h"
-
-namespace {
-
-using torchsph_pairs::Args;
-
-template <typename F>
-void parallel_rows(int64_t n, int64_t grain, const F& fn) {
-  const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), (n + grain - 1) / grain));
-  const int64_t chunk = (n + threads - 1) / threads;
-  std::vector<std::thread> pool;
-  for (int64_t t = 1; t < threads; ++t) {
-    const int64_t b = std::min(n, t * chunk), e = std::min(n, b + chunk);
-    pool.emplace_back([&fn, b, e] { fn(b, e); });
-  }
-  fn(0, std::min(n, chunk));
-  for (auto& th : pool) th.join();
-}
-
-}  // namespace
 
 // Runs op `op` (torchsph_pairs::Op). Inputs as in torchsph/ops/pairs.py: xq (N, D), xs (Ns, D),
 // index (N, K) int64, count (N,) int64; optional m (Ns,), q (N,), v (N, D), vol (N,), g (the
@@ -53,7 +30,7 @@ std::vector<at::Tensor> pair_sum_cpu(int64_t op, const at::Tensor& xq, const at:
       torchsph_pairs::prepare_call("pair_sum_cpu", op, xq, xs, index, count, m, q, v, vol, g, params, periods);
   AT_DISPATCH_FLOATING_TYPES(call.xq.scalar_type(), "pair_sum_cpu", [&] {
     const auto a = torchsph_pairs::make_args<scalar_t>(call, params, periods);
-    parallel_rows(call.n, 2048, [&](int64_t b, int64_t e) {
+    torchsph_threads::parallel_chunks(call.n, 2048, [&](int64_t b, int64_t e) {
       if (call.dim == 2) {
         for (int64_t i = b; i < e; ++i) torchsph_pairs::run_row<scalar_t, 2>(call.op, a, i);
       } else {

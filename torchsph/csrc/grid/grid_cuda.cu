@@ -1,0 +1,65 @@
+// Trilinear particle-grid transfers on the GPU (formulas: grid_transfer.h; contract:
+// torchsph/ops/grid.py): one thread per particle. Gather and position gradient write their
+// own rows; the scatter and the cell moments add with atomicAdd (their float sums are
+// therefore not bitwise reproducible from run to run, unlike the CPU kernel's). The stream comes from Python, as
+// in pairs_cuda.cu; no host synchronisation.
+#include <torch/extension.h>
+#include <torch/library.h>
+#include <cuda_runtime.h>
+
+#include "grid/grid_call.h"
+
+namespace {
+
+template <typename T, int D>
+__global__ void grid_kernel(int op, torchsph_grid::Args<T> a) {
+  using namespace torchsph_grid;
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i >= a.n) return;
+  if (op == kGather) {
+    gather_row<T, D>(a, i);
+  } else if (op == kPositionGrad) {
+    position_grad_row<T, D>(a, i);
+  } else if (op == kScatter) {
+    scatter_particle<T, D>(a, i, 0, a.c, [](T* p, T v) { atomicAdd(p, v); });
+  } else {
+    cell_moments_particle<T, D>(a, i, 0, a.c, [](T* p, T v) { atomicAdd(p, v); });
+  }
+}
+
+}  // namespace
+
+// Same contract as grid_transfer_cpu (grid_cpu.cpp), plus the CUDA stream handle.
+at::Tensor grid_transfer_cuda(int64_t op, const at::Tensor& x, const c10::optional<at::Tensor>& scene,
+                              const at::Tensor& a, const c10::optional<at::Tensor>& b, int64_t size,
+                              at::ArrayRef<double> origin, double cell_size, at::ArrayRef<int64_t> shape,
+                              at::ArrayRef<int64_t> periodic, int64_t stream_handle) {
+  TORCH_CHECK(x.is_cuda(), "grid_transfer_cuda: tensors must be on a CUDA device");
+  auto call = torchsph_grid::prepare_call("grid_transfer_cuda", op, x, scene, a, b, size, origin, shape, periodic);
+  auto stream = reinterpret_cast<cudaStream_t>(stream_handle);
+  if (call.op == torchsph_grid::kScatter || call.op == torchsph_grid::kCellMoments) {
+    const cudaError_t zero = cudaMemsetAsync(call.out.data_ptr(), 0, call.out.nbytes(), stream);
+    TORCH_CHECK(zero == cudaSuccess, "grid_transfer_cuda: clearing the grid failed: ", cudaGetErrorString(zero));
+  }
+  if (call.n == 0) return call.out;
+  AT_DISPATCH_FLOATING_TYPES(call.x.scalar_type(), "grid_transfer_cuda", [&] {
+    const auto args = torchsph_grid::make_args<scalar_t>(call, origin, cell_size, shape, periodic);
+    const int threads = 128;
+    const int blocks = static_cast<int>((call.n + threads - 1) / threads);
+    if (call.dim == 2) {
+      grid_kernel<scalar_t, 2><<<blocks, threads, 0, stream>>>(call.op, args);
+    } else {
+      grid_kernel<scalar_t, 3><<<blocks, threads, 0, stream>>>(call.op, args);
+    }
+  });
+  const cudaError_t err = cudaGetLastError();
+  TORCH_CHECK(err == cudaSuccess, "grid_transfer_cuda launch failed: ", cudaGetErrorString(err));
+  return call.out;
+}
+
+TORCH_LIBRARY_FRAGMENT(TORCH_EXTENSION_NAME, m) {
+  m.def(
+      "grid_transfer_cuda(int op, Tensor x, Tensor? scene, Tensor a, Tensor? b, int size, float[] origin, "
+      "float cell_size, int[] shape, int[] periodic, int stream) -> Tensor",
+      &grid_transfer_cuda);
+}

@@ -1,0 +1,173 @@
+"""Trilinear particle-grid transfers as custom ops (``torch.library``): ``torchsph::grid_gather``,
+``torchsph::grid_scatter`` and their position adjoint ``torchsph::grid_position_grad``; and
+``torchsph::grid_cell_moments``, the per-cell particle count and covariance of the PCA.
+
+The compiled kernels (``torchsph/csrc/grid/``) compute each particle's stencil (the ``2**dim``
+surrounding cell centres and their multilinear weights, the rules of
+:meth:`torchsph.vorticity.grid.GridLevel.trilinear_stencil`) in registers and store nothing
+per particle and corner; the torch reference materialises ``(N, 2**dim)`` keys and weights.
+
+Common arguments:
+    x: ``(N, dim)`` positions in m, float32 or float64, ``dim`` 2 or 3.
+    scene: ``(N,)`` int64 scene ids or ``None`` (one scene); scene ``s`` owns grid rows
+        ``s * cells .. (s + 1) * cells - 1``, ``cells = prod(shape)``.
+    origin: ``dim`` floats, lower corner of cell ``(0, ..., 0)`` in m; ``cell_size`` in m;
+    shape: cells per axis; periodic: ``dim`` flags (wrapped axes; others clamp onto the edge
+        cells).
+
+Gradients: both transfers are differentiable in the positions and in the transferred values;
+their backward calls the other transfer and :func:`grid_position_grad` (no atomics on the
+CPU: the CPU scatter splits channels between threads; the CUDA scatter adds atomically).
+``grid_position_grad`` has no autograd formula (double backward through the positions is not
+supported). ``grid_cell_moments`` is a detector's input and has no gradient. The choice
+between these ops and the torch reference is made in :mod:`torchsph.vorticity.transfer`
+(transfers) and :func:`torchsph.vorticity.deformation.cell_covariance` (moments).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from . import backends
+
+GATHER, SCATTER, POSITION_GRAD, CELL_MOMENTS = 0, 1, 2, 3
+
+
+def _launch(op: int, x: Tensor, scene, a: Tensor, b, size: int, origin, cell_size, shape, periodic) -> Tensor:
+    ext = backends.extension_for(x.device)
+    if ext is None:
+        raise RuntimeError(
+            f"the compiled grid kernels are not available on {x.device.type} (torchsph.ops.backends.backend_for "
+            "says why); torchsph.vorticity.transfer falls back to the torch reference"
+        )
+    lib = getattr(torch.ops, ext.__name__)
+    args = (op, x, scene, a, b, int(size), [float(o) for o in origin], float(cell_size), [int(s) for s in shape],
+            [int(bool(p)) for p in periodic])  # fmt: skip
+    if x.device.type == "cpu":
+        return lib.grid_transfer_cpu(*args)
+    with torch.cuda.device(x.device):
+        return lib.grid_transfer_cuda(*args, torch.cuda.current_stream().cuda_stream)
+
+
+def _check(x: Tensor, values: Tensor, shape, origin, periodic, cell_size) -> None:
+    if x.dim() != 2 or x.shape[1] not in (2, 3):
+        raise ValueError(f"x must be (N, 2) or (N, 3), got {tuple(x.shape)}")
+    dim = x.shape[1]
+    if len(shape) != dim or len(origin) != dim or len(periodic) != dim:
+        raise ValueError(f"origin, shape and periodic need {dim} entries each, got {origin}, {shape}, {periodic}")
+    if min(shape) < 1 or not cell_size > 0:
+        raise ValueError(f"shape needs >= 1 cell per axis and cell_size must be > 0, got {shape}, {cell_size}")
+    if values.dim() != 2:
+        raise ValueError(f"values must be 2-D (rows, channels), got {tuple(values.shape)}")
+
+
+@torch.library.custom_op("torchsph::grid_gather", mutates_args=())
+def grid_gather(
+    x: Tensor, scene: Tensor | None, field: Tensor, origin: list[float], cell_size: float, shape: list[int],
+    periodic: list[bool],
+) -> Tensor:  # fmt: skip
+    """``(N, C)`` ``out_i = sum_c w_ic field[key_ic]``: trilinear interpolation of ``field``
+    ``(scenes * cells, C)`` (cell-centred values) to the particles."""
+    _check(x, field, shape, origin, periodic, cell_size)
+    if field.shape[0] % math.prod(shape) != 0:
+        raise ValueError(f"field must have scenes * {math.prod(shape)} rows, got {field.shape[0]}")
+    return _launch(GATHER, x, scene, field, None, 0, origin, cell_size, shape, periodic)
+
+
+@torch.library.custom_op("torchsph::grid_scatter", mutates_args=())
+def grid_scatter(
+    x: Tensor, scene: Tensor | None, values: Tensor, num_scenes: int, origin: list[float], cell_size: float,
+    shape: list[int], periodic: list[bool],
+) -> Tensor:  # fmt: skip
+    """``(num_scenes * cells, C)`` ``out_m = sum_{i, c: key_ic = m} w_ic values_i``: the particles'
+    ``values`` ``(N, C)`` spread onto the cell centres with the trilinear weights (sums, not
+    averages)."""
+    _check(x, values, shape, origin, periodic, cell_size)
+    if values.shape[0] != x.shape[0] or num_scenes < 1:
+        raise ValueError(f"values must be (N, C) with N = {x.shape[0]} and num_scenes >= 1, got "
+                         f"{tuple(values.shape)}, {num_scenes}")  # fmt: skip
+    return _launch(SCATTER, x, scene, values, None, num_scenes * math.prod(shape), origin, cell_size, shape,
+                   periodic)  # fmt: skip
+
+
+@torch.library.custom_op("torchsph::grid_position_grad", mutates_args=())
+def grid_position_grad(
+    x: Tensor, scene: Tensor | None, per_particle: Tensor, grid: Tensor, origin: list[float], cell_size: float,
+    shape: list[int], periodic: list[bool],
+) -> Tensor:  # fmt: skip
+    """``(N, dim)`` ``out_id = sum_c (dw_ic / dx_id) (per_particle_i . grid[key_ic])``, the adjoint of
+    both transfers with respect to the positions (``per_particle`` ``(N, C)``, ``grid``
+    ``(scenes * cells, C)``)."""
+    _check(x, grid, shape, origin, periodic, cell_size)
+    return _launch(POSITION_GRAD, x, scene, per_particle, grid, 0, origin, cell_size, shape, periodic)
+
+
+@torch.library.custom_op("torchsph::grid_cell_moments", mutates_args=())
+def grid_cell_moments(
+    x: Tensor, scene: Tensor | None, active: Tensor, num_scenes: int, origin: list[float], cell_size: float,
+    shape: list[int], periodic: list[bool],
+) -> Tensor:  # fmt: skip
+    """``(num_scenes * cells, 1 + dim**2)``: per cell ``[sum_i a_i, sum_i a_i d_i d_i^T]`` (the
+    covariance row-major) over the particles inside the cell (``GridLevel.cell_of``), with
+    ``d_i`` the offset from the cell centre in m (minimum image on periodic axes) and
+    ``active`` ``(N,)`` 0/1 weights. No gradient (run it on detached positions)."""
+    _check(x, active[:, None], shape, origin, periodic, cell_size)
+    if active.shape != (x.shape[0],) or num_scenes < 1:
+        raise ValueError(f"active must be (N,) with N = {x.shape[0]} and num_scenes >= 1, got "
+                         f"{tuple(active.shape)}, {num_scenes}")  # fmt: skip
+    return _launch(CELL_MOMENTS, x, scene, active[:, None].contiguous(), None, num_scenes * math.prod(shape), origin,
+                   cell_size, shape, periodic)  # fmt: skip
+
+
+@grid_cell_moments.register_fake
+def _(x, scene, active, num_scenes, origin, cell_size, shape, periodic):
+    return x.new_empty((num_scenes * math.prod(shape), 1 + x.shape[1] ** 2))
+
+
+@grid_gather.register_fake
+def _(x, scene, field, origin, cell_size, shape, periodic):
+    return x.new_empty((x.shape[0], field.shape[1]))
+
+
+@grid_scatter.register_fake
+def _(x, scene, values, num_scenes, origin, cell_size, shape, periodic):
+    return x.new_empty((num_scenes * math.prod(shape), values.shape[1]))
+
+
+@grid_position_grad.register_fake
+def _(x, scene, per_particle, grid, origin, cell_size, shape, periodic):
+    return torch.empty_like(x)
+
+
+def _save(ctx, inputs, output):
+    x, scene, values = inputs[:3]
+    ctx.save_for_backward(x, scene, values)
+    ctx.grid = inputs[3:] if len(inputs) == 7 else inputs[4:]  # (origin, cell_size, shape, periodic)
+
+
+def _gather_backward(ctx, grad):
+    x, scene, field = ctx.saved_tensors
+    grad_x = grad_field = None
+    if ctx.needs_input_grad[2]:
+        num_scenes = field.shape[0] // math.prod(ctx.grid[2])
+        grad_field = grid_scatter(x, scene, grad, num_scenes, *ctx.grid)
+    if ctx.needs_input_grad[0]:
+        grad_x = grid_position_grad(x, scene, grad, field, *ctx.grid)
+    return grad_x, None, grad_field, None, None, None, None
+
+
+def _scatter_backward(ctx, grad):
+    x, scene, values = ctx.saved_tensors
+    grad_x = grad_values = None
+    if ctx.needs_input_grad[2]:
+        grad_values = grid_gather(x, scene, grad, *ctx.grid)
+    if ctx.needs_input_grad[0]:
+        grad_x = grid_position_grad(x, scene, values, grad, *ctx.grid)
+    return grad_x, None, grad_values, None, None, None, None, None
+
+
+grid_gather.register_autograd(_gather_backward, setup_context=_save)
+grid_scatter.register_autograd(_scatter_backward, setup_context=_save)
