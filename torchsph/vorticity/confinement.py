@@ -87,9 +87,11 @@ def confinement_acceleration(
         total = torch.stack(level_vorticity).sum(0)
     n = location_vector(ctx, total, form)
     eps = eps.to(total.dtype)
+    # The cross product is linear in its second argument: one cross of the eps-weighted sum
+    # instead of one per level.
     if form == "paper":
-        acc = sum(eps[k] * cross_with_vorticity(n, floored_direction(w, floor)) for k, w in enumerate(level_vorticity))
+        weighted = sum(eps[k] * floored_direction(w, floor) for k, w in enumerate(level_vorticity))
     else:
         weighted = sum(eps[k] * w for k, w in enumerate(level_vorticity))
-        acc = cross_with_vorticity(n, weighted)
+    acc = cross_with_vorticity(n, weighted)
     return torch.where(ctx.state.active[:, None], acc, torch.zeros_like(acc))
