@@ -5,6 +5,7 @@ Every layer asks here (never by importing an optional package itself):
 
 * :func:`resolve_backend` / :func:`backend_for`: ``"compiled"`` or ``"torch"`` for a device;
 * :func:`cpu_extension` / :func:`cuda_extension`: the built extension module, or ``None``;
+  :func:`call_kernel` runs one of its entry points on a device;
 * :func:`torch_scatter_available`, :func:`h5py_available`: optional packages.
 
 Environment:
@@ -155,6 +156,27 @@ def extension_for(device: torch.device):
     if device.type == "cpu":
         return cpu_extension()
     return cuda_extension() if device.type == "cuda" else None
+
+
+def call_kernel(device, name: str, *args, fallback: str):
+    """Run the compiled entry point ``<name>_cpu`` or ``<name>_cuda`` (given the current CUDA
+    stream as its last argument) of ``device``'s extension with ``args``.
+
+    Raises ``RuntimeError`` naming ``name`` and ``fallback`` (what the caller's layer does
+    instead) when no compiled extension exists for the device type.
+    """
+    device = torch.device(device)
+    ext = extension_for(device)
+    if ext is None:
+        raise RuntimeError(
+            f"the compiled {name} kernels are not available on {device.type} (torchsph.ops.backends.backend_for "
+            f"says why); {fallback}"
+        )
+    lib = getattr(torch.ops, ext.__name__)
+    if device.type == "cpu":
+        return getattr(lib, f"{name}_cpu")(*args)
+    with torch.cuda.device(device):
+        return getattr(lib, f"{name}_cuda")(*args, torch.cuda.current_stream().cuda_stream)
 
 
 def backend_for(device: torch.device) -> str:

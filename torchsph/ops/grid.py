@@ -37,19 +37,11 @@ GATHER, SCATTER, POSITION_GRAD, CELL_MOMENTS = 0, 1, 2, 3
 
 
 def _launch(op: int, x: Tensor, scene, a: Tensor, b, size: int, origin, cell_size, shape, periodic) -> Tensor:
-    ext = backends.extension_for(x.device)
-    if ext is None:
-        raise RuntimeError(
-            f"the compiled grid kernels are not available on {x.device.type} (torchsph.ops.backends.backend_for "
-            "says why); torchsph.vorticity.transfer falls back to the torch reference"
-        )
-    lib = getattr(torch.ops, ext.__name__)
     args = (op, x, scene, a, b, int(size), [float(o) for o in origin], float(cell_size), [int(s) for s in shape],
             [int(bool(p)) for p in periodic])  # fmt: skip
-    if x.device.type == "cpu":
-        return lib.grid_transfer_cpu(*args)
-    with torch.cuda.device(x.device):
-        return lib.grid_transfer_cuda(*args, torch.cuda.current_stream().cuda_stream)
+    return backends.call_kernel(
+        x.device, "grid_transfer", *args, fallback="torchsph.vorticity.transfer falls back to the torch reference"
+    )
 
 
 def _check(x: Tensor, values: Tensor, shape, origin, periodic, cell_size) -> None:
@@ -145,7 +137,7 @@ def _(x, scene, per_particle, grid, origin, cell_size, shape, periodic):
 def _save(ctx, inputs, output):
     x, scene, values = inputs[:3]
     ctx.save_for_backward(x, scene, values)
-    ctx.grid = inputs[3:] if len(inputs) == 7 else inputs[4:]  # (origin, cell_size, shape, periodic)
+    ctx.grid = inputs[-4:]  # (origin, cell_size, shape, periodic): the last four of both ops
 
 
 def _gather_backward(ctx, grad):

@@ -69,13 +69,6 @@ def _params(
 
 def _launch(op: int, xq: Tensor, xs: Tensor, index: Tensor, count: Tensor, params: list[float], periods, **values):
     """Run op ``op`` of the compiled extension for ``xq``'s device; returns its list of outputs."""
-    ext = backends.extension_for(xq.device)
-    if ext is None:
-        raise RuntimeError(
-            f"the compiled pair kernels are not available on {xq.device.type} (torchsph.ops.backends.backend_for "
-            "says why); torchsph.sph.pairsum falls back to the pure-torch sums"
-        )
-    lib = getattr(torch.ops, ext.__name__)
     args = (
         op,
         xq,
@@ -90,10 +83,9 @@ def _launch(op: int, xq: Tensor, xs: Tensor, index: Tensor, count: Tensor, param
         params,
         [float(p) for p in periods],
     )
-    if xq.device.type == "cpu":
-        return lib.pair_sum_cpu(*args)
-    with torch.cuda.device(xq.device):
-        return lib.pair_sum_cuda(*args, torch.cuda.current_stream().cuda_stream)
+    return backends.call_kernel(
+        xq.device, "pair_sum", *args, fallback="torchsph.sph.pairsum falls back to the pure-torch sums"
+    )
 
 
 @dataclasses.dataclass(frozen=True)

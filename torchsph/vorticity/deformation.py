@@ -45,7 +45,7 @@ import torch
 from ..ops import grid as grid_ops
 from . import transfer
 from .grid import GridLevel
-from .p2g import scatter_sum
+from .transfer import scatter_sum
 
 
 @dataclasses.dataclass(frozen=True)

@@ -249,11 +249,11 @@ class MultiLevelVorticity(nn.Module):
         """
         st = ctx.state
         levels, per_level, overflow = [], [], torch.zeros((), dtype=torch.bool, device=st.positions.device)
+        # The torch path computes one stencil per level and step for the P2G scatter and the
+        # transfer back; the fused ops compute theirs in registers.
+        fused = transfer.fused_available(st.positions, st.velocities)
         for k, g in enumerate(self.grids):
             lv = vstate.levels[k]
-            # The torch path computes one stencil per level and step for the P2G scatter and
-            # the transfer back; the fused ops compute theirs in registers.
-            fused = transfer.fused_available(st.positions, st.velocities)
             stencil = None if fused else g.trilinear_stencil(st.positions, st.batch)
             if st.step % g.interval == 0:
                 lv, over = self.refresh_level(k, ctx, lv, vstate.num_scenes, timer, stencil)

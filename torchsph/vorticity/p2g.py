@@ -13,7 +13,8 @@ default is the usual tent weight that falls with distance:
 
 The trilinear sums go through :func:`torchsph.vorticity.transfer.scatter`: the fused
 ``torchsph::grid_scatter`` op where the compiled kernels run, else the torch reference on
-the stencil. Other sums (and the reference) go through :func:`scatter_sum`:
+the stencil. Other sums (and the reference) go through
+:func:`~torchsph.vorticity.transfer.scatter_sum`:
 ``Tensor.scatter_add`` (1-D values) or ``Tensor.index_add`` (rows) natively, or
 ``torch_scatter.scatter`` when that optional package is installed and selected; both give
 the same numbers (tested). Everything is differentiable with respect to the
@@ -28,6 +29,7 @@ from torch import nn
 from ..ops.backends import torch_scatter_available
 from . import transfer
 from .grid import GridLevel
+from .transfer import scatter_sum
 
 
 def resolve_scatter(backend: str) -> str:
@@ -39,17 +41,6 @@ def resolve_scatter(backend: str) -> str:
     if backend not in ("native", "torch_scatter"):
         raise ValueError(f"scatter must be 'auto', 'native' or 'torch_scatter', got {backend!r}")
     return backend
-
-
-def scatter_sum(src: torch.Tensor, index: torch.Tensor, size: int, backend: str = "native") -> torch.Tensor:
-    """Sum rows of ``src`` ``(M, ...)`` into ``size`` bins by ``index`` ``(M,)`` -> ``(size, ...)``."""
-    if backend == "torch_scatter":
-        import torch_scatter
-
-        return torch_scatter.scatter(src, index, dim=0, dim_size=size, reduce="sum")
-    if src.dim() == 1:
-        return src.new_zeros(size).scatter_add(0, index, src)
-    return src.new_zeros((size,) + tuple(src.shape[1:])).index_add(0, index, src)
 
 
 class ParticleToGrid(nn.Module):
@@ -96,10 +87,7 @@ class ParticleToGrid(nn.Module):
         if self.weight == "trilinear":
             # Sums of w v and of w in one transfer (transfer.scatter: the fused op or the reference).
             values = torch.cat([velocities * on[:, None], on[:, None]], 1)
-            sums = transfer.scatter(
-                level, positions, scene, values, num_scenes, stencil,
-                lambda src, index, n: scatter_sum(src, index, n, self.scatter),
-            )  # fmt: skip
+            sums = transfer.scatter(level, positions, scene, values, num_scenes, stencil, self.scatter)
             num, wsum = sums[:, :-1], sums[:, -1]
         else:
             cell = level.cell_of(positions)

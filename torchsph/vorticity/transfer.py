@@ -2,7 +2,7 @@
 
 :func:`gather` interpolates a cell-centred field to the particles (the G2P transfer) and
 :func:`scatter` spreads per-particle values onto the cells (the sums of the trilinear P2G
-average). Both use the multilinear weights of
+average); :func:`scatter_sum` is the torch path's sum into bins (also the PCA's). Both use the multilinear weights of
 :meth:`~torchsph.vorticity.grid.GridLevel.trilinear_stencil`.
 
 Where the compiled kernels are available for the tensors' device (and dtype float32 or
@@ -39,6 +39,17 @@ def grid_args(level: GridLevel) -> tuple:
     return list(level.origin), float(level.cell_size), list(level.shape), list(level.periodic_axes())
 
 
+def scatter_sum(src: torch.Tensor, index: torch.Tensor, size: int, backend: str = "native") -> torch.Tensor:
+    """Sum rows of ``src`` ``(M, ...)`` into ``size`` bins by ``index`` ``(M,)`` -> ``(size, ...)``."""
+    if backend == "torch_scatter":
+        import torch_scatter
+
+        return torch_scatter.scatter(src, index, dim=0, dim_size=size, reduce="sum")
+    if src.dim() == 1:
+        return src.new_zeros(size).scatter_add(0, index, src)
+    return src.new_zeros((size,) + tuple(src.shape[1:])).index_add(0, index, src)
+
+
 def gather(
     level: GridLevel, positions: torch.Tensor, scene: torch.Tensor | None, field: torch.Tensor, stencil=None
 ) -> torch.Tensor:
@@ -62,22 +73,19 @@ def scatter(
     values: torch.Tensor,
     num_scenes: int,
     stencil=None,
-    reference_scatter=None,
+    backend: str = "native",
 ) -> torch.Tensor:
     """``(num_scenes * cells, C)`` sums ``sum_i w_ic values_i`` of ``values`` ``(N, C)`` at ``positions``.
 
-    ``stencil``: as in :func:`gather`; ``reference_scatter(src (M,), index (M,), size)``: the
-    1-D sum the torch path uses (default ``Tensor.scatter_add``).
+    ``stencil``: as in :func:`gather`; ``backend``: the :func:`scatter_sum` backend of the torch path.
     """
     if fused_available(positions, values):
         return grid_ops.grid_scatter(positions, scene, values.contiguous(), int(num_scenes), *grid_args(level))
     size = num_scenes * level.num_cells
-    if reference_scatter is None:
-        reference_scatter = lambda src, index, n: src.new_zeros(n).scatter_add(0, index, src)  # noqa: E731
     keys, w = level.trilinear_stencil(positions, scene) if stencil is None else stencil
     # Corner-major (2**dim, N): the stencil's own storage, so flattening copies nothing; one
     # 1-D scatter per channel is about 2x faster on the CPU than scattering (M, C) rows.
     flat_keys, w = keys.t().reshape(-1), w.t()
     return torch.stack(
-        [reference_scatter((w * values[:, c]).reshape(-1), flat_keys, size) for c in range(values.shape[1])], 1
+        [scatter_sum((w * values[:, c]).reshape(-1), flat_keys, size, backend) for c in range(values.shape[1])], 1
     )

@@ -1,5 +1,6 @@
 // The CPU kernels' threading: [0, n) split into contiguous chunks of at least `grain`, one
-// per thread, as many threads as torch.get_num_threads(). Short-lived std::threads joined
+// per thread, as many threads as torch.get_num_threads(); fn(thread, begin, end), thread
+// 0 .. threads - 1 (for per-thread scratch). Short-lived std::threads joined
 // before returning: no OpenMP runtime of our own, no thread waits by spinning, and no torch
 // parallel op is started, so torch's OpenMP workers stay asleep (neighbors_cpu.cpp says why).
 #pragma once
@@ -20,9 +21,9 @@ void parallel_chunks(int64_t n, int64_t grain, const F& fn) {
   std::vector<std::thread> pool;
   for (int64_t t = 1; t < threads; ++t) {
     const int64_t b = std::min(n, t * chunk), e = std::min(n, b + chunk);
-    pool.emplace_back([&fn, b, e] { fn(b, e); });
+    pool.emplace_back([&fn, t, b, e] { fn(t, b, e); });
   }
-  fn(0, std::min(n, chunk));
+  fn(0, 0, std::min(n, chunk));
   for (auto& th : pool) th.join();
 }
 

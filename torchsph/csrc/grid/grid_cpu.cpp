@@ -12,22 +12,21 @@
 
 namespace {
 
-
 template <typename T, int D>
 void run(const torchsph_grid::Args<T>& a, int op, int64_t m) {
   using namespace torchsph_grid;
   if (op == kGather) {
-    torchsph_threads::parallel_chunks(a.n, 2048, [&](int64_t b, int64_t e) {
+    torchsph_threads::parallel_chunks(a.n, 2048, [&](int64_t, int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i) gather_row<T, D>(a, i);
     });
   } else if (op == kPositionGrad) {
-    torchsph_threads::parallel_chunks(a.n, 2048, [&](int64_t b, int64_t e) {
+    torchsph_threads::parallel_chunks(a.n, 2048, [&](int64_t, int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i) position_grad_row<T, D>(a, i);
     });
   } else {
     // One channel range per thread (each walks every particle); few particles: one thread.
     const int64_t grain = a.n >= 4096 ? 1 : a.c;
-    torchsph_threads::parallel_chunks(a.c, grain, [&](int64_t k0, int64_t k1) {
+    torchsph_threads::parallel_chunks(a.c, grain, [&](int64_t, int64_t k0, int64_t k1) {
       for (int64_t r = 0; r < m; ++r)
         for (int64_t k = k0; k < k1; ++k) a.out[r * a.c + k] = T(0);
       const auto add = [](T* p, T v) { *p += v; };

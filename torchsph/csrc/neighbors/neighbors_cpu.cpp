@@ -39,24 +39,11 @@
 #include <emmintrin.h>
 #endif
 
+#include "common/parallel.h"
+
 namespace {
 
 constexpr int64_t kInactiveKey = std::numeric_limits<int64_t>::max();
-
-// Split [0, n) into contiguous chunks of at least `grain`, one per thread; fn(t, begin, end).
-template <typename F>
-int64_t parallel_chunks(int64_t n, int64_t grain, const F& fn) {
-  const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), (n + grain - 1) / grain));
-  const int64_t chunk = (n + threads - 1) / threads;
-  std::vector<std::thread> pool;
-  for (int64_t t = 1; t < threads; ++t) {
-    const int64_t b = std::min(n, t * chunk), e = std::min(n, b + chunk);
-    pool.emplace_back([&fn, t, b, e] { fn(t, b, e); });
-  }
-  fn(0, 0, std::min(n, chunk));
-  for (auto& th : pool) th.join();
-  return threads;
-}
 
 // The grid: origin, cell size and cells per axis (float64, as in the torch reference), and
 // the periods (0 = open axis).
@@ -90,7 +77,7 @@ struct Grid {
 template <typename scalar_t>
 std::vector<int64_t> point_keys(const Grid& g, const scalar_t* x, int64_t n, const int64_t* batch, const bool* act) {
   std::vector<int64_t> keys(n);
-  parallel_chunks(n, 4096, [&](int64_t, int64_t begin, int64_t end) {
+  torchsph_threads::parallel_chunks(n, 4096, [&](int64_t, int64_t begin, int64_t end) {
     for (int64_t i = begin; i < end; ++i)
       keys[i] = (act && !act[i]) ? kInactiveKey : g.key(x + i * g.dim, batch ? batch[i] : 0);
   });
@@ -181,7 +168,7 @@ struct SortedSources {
                 const Coord& coord)
       : n(n_), keys(keys_), perm(perm_), soa(3 * (n_ + kPad), scalar_t(0)), id32(n_ + kPad, 0) {
     const int64_t stride = n + kPad;
-    parallel_chunks(n, 4096, [&](int64_t, int64_t begin, int64_t end) {
+    torchsph_threads::parallel_chunks(n, 4096, [&](int64_t, int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) {
         for (int a = 0; a < dim; ++a) soa[a * stride + i] = coord(i, a);
         id32[i] = static_cast<int32_t>(perm[i]);
@@ -413,10 +400,10 @@ std::pair<int64_t, int64_t> query_sorted(const Grid& g, const scalar_t* q, const
   const int64_t n_threads = at::get_num_threads() + 1;
   std::vector<int64_t> max_run(n_threads, 0), max_count(n_threads, 0);
   std::vector<int64_t> qk(nq);  // query keys in query order: cells are runs of equal keys
-  parallel_chunks(nq, 4096, [&](int64_t, int64_t begin, int64_t end) {
+  torchsph_threads::parallel_chunks(nq, 4096, [&](int64_t, int64_t begin, int64_t end) {
     for (int64_t p = begin; p < end; ++p) qk[p] = qkeys[qorder[p]];
   });
-  parallel_chunks(nq, 1024, [&](int64_t t, int64_t begin, int64_t end) {
+  torchsph_threads::parallel_chunks(nq, 1024, [&](int64_t t, int64_t begin, int64_t end) {
     // Move both ends forward to cell boundaries, so that each cell is one thread's.
     auto align = [&](int64_t p) {
       if (p == 0) return p;
@@ -653,7 +640,7 @@ std::vector<torch::Tensor> neighbors_impl(const torch::Tensor& query, const torc
   const std::vector<int64_t> skey = point_keys(g, s, ns, sb, sa);
   const std::vector<int64_t> perm = order_by_key(skey, total_cells);
   std::vector<int64_t> sorted_key(ns);
-  parallel_chunks(ns, 4096, [&](int64_t, int64_t begin, int64_t end) {
+  torchsph_threads::parallel_chunks(ns, 4096, [&](int64_t, int64_t begin, int64_t end) {
     for (int64_t i = begin; i < end; ++i) sorted_key[i] = skey[perm[i]];
   });
   const SortedSources<scalar_t> src(sorted_key.data(), perm.data(), ns, dim, total_cells,

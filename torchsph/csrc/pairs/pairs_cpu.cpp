@@ -30,7 +30,7 @@ std::vector<at::Tensor> pair_sum_cpu(int64_t op, const at::Tensor& xq, const at:
       torchsph_pairs::prepare_call("pair_sum_cpu", op, xq, xs, index, count, m, q, v, vol, g, params, periods);
   AT_DISPATCH_FLOATING_TYPES(call.xq.scalar_type(), "pair_sum_cpu", [&] {
     const auto a = torchsph_pairs::make_args<scalar_t>(call, params, periods);
-    torchsph_threads::parallel_chunks(call.n, 2048, [&](int64_t b, int64_t e) {
+    torchsph_threads::parallel_chunks(call.n, 2048, [&](int64_t, int64_t b, int64_t e) {
       if (call.dim == 2) {
         for (int64_t i = b; i < e; ++i) torchsph_pairs::run_row<scalar_t, 2>(call.op, a, i);
       } else {
