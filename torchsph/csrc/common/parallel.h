@@ -14,9 +14,14 @@
 
 namespace torchsph_threads {
 
+// The number of threads (and chunks) parallel_chunks(n, grain, ...) runs.
+inline int64_t chunk_threads(int64_t n, int64_t grain) {
+  return std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), (n + grain - 1) / grain));
+}
+
 template <typename F>
 void parallel_chunks(int64_t n, int64_t grain, const F& fn) {
-  const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), (n + grain - 1) / grain));
+  const int64_t threads = chunk_threads(n, grain);
   const int64_t chunk = (n + threads - 1) / threads;
   std::vector<std::thread> pool;
   for (int64_t t = 1; t < threads; ++t) {

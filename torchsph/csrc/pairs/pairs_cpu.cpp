@@ -2,6 +2,10 @@
 // function of an op code (sph_kernels.h) over every query row, rows split into contiguous
 // chunks, one per thread. Contract and formulas: torchsph/ops/pairs.py and sph_kernels.h.
 //
+// The symmetric fluid sums (density, pressure, viscosity) take each unordered pair once
+// (pairs_symmetric.h): each thread adds into a buffer of its own (thread 0: the output), and
+// the buffers are added up in thread order after the join.
+//
 // Threads: common/parallel.h (at least 2048 rows each). The outputs are allocated empty and
 // every element is written by its row, so no fill starts a torch parallel op.
 //
@@ -11,10 +15,41 @@
 #include <torch/extension.h>
 #include <torch/library.h>
 
+#include <algorithm>
 #include <vector>
 
 #include "common/parallel.h"
 #include "pairs/pair_call.h"
+#include "pairs/pairs_symmetric.h"
+
+// A symmetric fluid sum (pairs_symmetric.h) into call.outs[0]: rows split between threads as
+// usual, each thread's sums (over its rows' pairs, both ends) in its own zeroed buffer, then
+// added up element by element in thread order.
+template <typename T>
+static void symmetric_sums(const torchsph_pairs::PairCall& call, const torchsph_pairs::Args<T>& a) {
+  constexpr int64_t kGrain = 2048;
+  const int64_t size = call.n * torchsph_pairs::symmetric_width(call.op, call.dim);
+  const int64_t threads = torchsph_threads::chunk_threads(call.n, kGrain);
+  T* out = call.outs[0].data_ptr<T>();
+  at::Tensor extra = at::empty({(threads - 1) * size}, call.outs[0].options());
+  T* buffers = extra.data_ptr<T>();
+  torchsph_threads::parallel_chunks(call.n, kGrain, [&](int64_t t, int64_t b, int64_t e) {
+    T* sums = t == 0 ? out : buffers + (t - 1) * size;
+    std::fill(sums, sums + size, T(0));
+    if (call.dim == 2) {
+      torchsph_pairs::run_symmetric<T, 2>(call.op, a, b, e, sums);
+    } else {
+      torchsph_pairs::run_symmetric<T, 3>(call.op, a, b, e, sums);
+    }
+  });
+  if (threads == 1) return;
+  torchsph_threads::parallel_chunks(size, 1 << 14, [&](int64_t, int64_t b, int64_t e) {
+    for (int64_t t = 0; t + 1 < threads; ++t) {
+      const T* buf = buffers + t * size;
+      for (int64_t k = b; k < e; ++k) out[k] += buf[k];
+    }
+  });
+}
 
 // Runs op `op` (torchsph_pairs::Op). Inputs as in torchsph/ops/pairs.py: xq (N, D), xs (Ns, D),
 // index (N, K) int64, count (N,) int64; optional m (Ns,), q (N,), v (N, D), vol (N,), g (the
@@ -30,6 +65,10 @@ std::vector<at::Tensor> pair_sum_cpu(int64_t op, const at::Tensor& xq, const at:
       torchsph_pairs::prepare_call("pair_sum_cpu", op, xq, xs, index, count, m, q, v, vol, g, params, periods);
   AT_DISPATCH_FLOATING_TYPES(call.xq.scalar_type(), "pair_sum_cpu", [&] {
     const auto a = torchsph_pairs::make_args<scalar_t>(call, params, periods);
+    if (torchsph_pairs::symmetric_width(call.op, call.dim) > 0) {
+      symmetric_sums<scalar_t>(call, a);
+      return;
+    }
     torchsph_threads::parallel_chunks(call.n, 2048, [&](int64_t, int64_t b, int64_t e) {
       if (call.dim == 2) {
         for (int64_t i = b; i < e; ++i) torchsph_pairs::run_row<scalar_t, 2>(call.op, a, i);
