@@ -27,12 +27,11 @@ Common arguments (units follow the inputs; SI in the simulator):
 Symmetry: the backward of the fluid ops (queries = sources) uses that ``j`` is in row ``i``
 exactly when ``i`` is in row ``j``, as in every fluid-fluid table of a search with the same
 active set for queries and sources (an overflowed table, which must be rebuilt anyway, is
-not). So does the CPU forward of :func:`density_fluid`, :func:`pressure_fluid` and
-:func:`viscosity`: it evaluates each unordered pair once, from the row of its smaller index,
-and adds it to both rows (``csrc/pairs/pairs_symmetric.h``; each thread sums into a buffer
-of its own, added up in thread order, so the result is deterministic for a given thread
-count and can differ in the last bits between thread counts). The other forwards, and every
-forward on CUDA, sum row by row and need no symmetry.
+not). So does their CPU forward: it evaluates each unordered pair once, from the row of its
+smaller index, and adds it to both rows (``csrc/pairs/pairs_symmetric.h``; each thread sums
+into a buffer of its own, added up in thread order, so the result is deterministic for a
+given thread count and can differ in the last bits between thread counts). The boundary
+forwards, and every forward on CUDA, sum row by row and need no symmetry.
 
 Boundary ops: the boundary positions and masses are static buffers; their gradients are not
 supported (the backward raises when they are requested; :mod:`torchsph.sph.pairsum` runs the

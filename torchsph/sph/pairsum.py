@@ -75,8 +75,8 @@ def fused_available(pairs: PairGeometry, *values: torch.Tensor | None) -> bool:
 
 
 def _is_fluid(pairs: PairGeometry) -> bool:
-    """Queries are the sources (the fused fluid ops rely on the table's symmetry: every backward,
-    and the CPU forward of the density, pressure and viscosity sums, which takes each pair once)."""
+    """Queries are the sources (the fused fluid ops rely on the table's symmetry: their backward,
+    and their CPU forward, which takes each pair once)."""
     return pairs.x_query is pairs.x_source and pairs.table.num_sources == pairs.x_query.shape[0]
 
 

@@ -2,7 +2,7 @@
 // function of an op code (sph_kernels.h) over every query row, rows split into contiguous
 // chunks, one per thread. Contract and formulas: torchsph/ops/pairs.py and sph_kernels.h.
 //
-// The symmetric fluid sums (density, pressure, viscosity) take each unordered pair once
+// The forward fluid sums (queries = sources) take each unordered pair once
 // (pairs_symmetric.h): each thread adds into a buffer of its own (thread 0: the output), and
 // the buffers are added up in thread order after the join.
 //

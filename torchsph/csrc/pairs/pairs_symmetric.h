@@ -1,9 +1,11 @@
-// The CPU forward of the symmetric fluid sums (density, pressure acceleration, viscosity):
-// every unordered pair once. A fluid-fluid table is symmetric (j is in row i exactly when i
-// is in row j; the backward rows rely on the same fact), and each of these three terms is
-// symmetric or antisymmetric in (i, j), so the pair {i, j} is evaluated from the row of the
-// smaller index and added to both rows: half the distances, square roots and kernel values
-// of the row-by-row sum (torchsph_pairs::run_row), at the price of writes to other rows.
+// The CPU forward of the fluid sums (queries = sources: density, pressure acceleration,
+// viscosity, the shifting concentration gradient, the field gradient, the weighted
+// displacement): every unordered pair once. A fluid-fluid table is symmetric (j is in row i
+// exactly when i is in row j; the backward rows rely on the same fact), and each of these
+// terms is symmetric or antisymmetric in (i, j), so the pair {i, j} is evaluated from the
+// row of the smaller index and added to both rows: half the distances, square roots and
+// kernel values of the row-by-row sum (torchsph_pairs::run_row), at the price of writes to
+// other rows.
 //
 // Those writes go to a per-thread sum buffer (the caller's: thread 0 writes the output
 // itself), which the caller adds up in thread order after the threads have joined. So the
@@ -81,8 +83,67 @@ inline void viscosity_symmetric(const Args<T>& a, int64_t b, int64_t e, T* sums)
   });
 }
 
+// a_i = sum_j V_j phi(r_ij) grad_i W_ij (Lind et al. 2012 concentration gradient): phi is
+// symmetric, the gradient antisymmetric; the self pair has no gradient.
+template <typename T, int D>
+inline void shifting_symmetric(const Args<T>& a, int64_t b, int64_t e, T* sums) {
+  symmetric_rows<T, D>(a, b, e, sums, [&](int64_t i, int64_t j, T* acc, T* mirror) {
+    if (!mirror) return;
+    T d[D], f, fr, phi, p;
+    const T r = safe_r(displacement<T, D>(a, i, j, d));
+    spiky_gradient(a, r, f, fr);
+    if (f == 0) return;
+    shifting_weight(a, r, phi, p);
+    const T pf = phi * f;
+    const T si = a.vol[j] * pf, sj = a.vol[i] * pf;
+    for (int c = 0; c < D; ++c) {
+      acc[c] += si * d[c];
+      mirror[c] -= sj * d[c];
+    }
+  });
+}
+
+// G_i[r][c] = sum_j w_j grad_i W_ij[r] (f_j - f_i)[c]: the gradient and the difference are
+// both antisymmetric, so the mirror term has the same sign; the self pair adds zero.
+template <typename T, int D>
+inline void field_gradient_symmetric(const Args<T>& a, int64_t b, int64_t e, T* sums) {
+  symmetric_rows<T, D * D>(a, b, e, sums, [&](int64_t i, int64_t j, T* acc, T* mirror) {
+    if (!mirror) return;
+    T d[D], f, fr, df[D];
+    spiky_gradient(a, safe_r(displacement<T, D>(a, i, j, d)), f, fr);
+    if (f == 0) return;
+    for (int c = 0; c < D; ++c) df[c] = a.v[j * D + c] - a.v[i * D + c];
+    const T si = a.vol[j] * f, sj = a.vol[i] * f;
+    for (int r = 0; r < D; ++r) {
+      for (int c = 0; c < D; ++c) {
+        const T g = d[r] * df[c];
+        acc[r * D + c] += si * g;
+        mirror[r * D + c] += sj * g;
+      }
+    }
+  });
+}
+
+// [sum_j w_j x_ij, sum_j w_j]: x_ij is antisymmetric; the self pair adds w_i to the weights.
+template <typename T, int D>
+inline void weighted_displacement_symmetric(const Args<T>& a, int64_t b, int64_t e, T* sums) {
+  symmetric_rows<T, D + 1>(a, b, e, sums, [&](int64_t i, int64_t j, T* acc, T* mirror) {
+    const T wj = a.vol[j];
+    acc[D] += wj;
+    if (!mirror) return;
+    T d[D];
+    displacement<T, D>(a, i, j, d);
+    const T wi = a.vol[i];
+    for (int c = 0; c < D; ++c) {
+      acc[c] += wj * d[c];
+      mirror[c] -= wi * d[c];
+    }
+    mirror[D] += wi;
+  });
+}
+
 // Rows [b, e) of op `op` into `sums` when it has a symmetric form here (returns false
-// otherwise): (N,) for the density, (N, D) for the pressure and viscosity.
+// otherwise), laid out as the op's output.
 template <typename T, int D>
 inline bool run_symmetric(int op, const Args<T>& a, int64_t b, int64_t e, T* sums) {
   switch (op) {
@@ -94,6 +155,15 @@ inline bool run_symmetric(int op, const Args<T>& a, int64_t b, int64_t e, T* sum
       return true;
     case kViscosity:
       viscosity_symmetric<T, D>(a, b, e, sums);
+      return true;
+    case kShifting:
+      shifting_symmetric<T, D>(a, b, e, sums);
+      return true;
+    case kFieldGradient:
+      field_gradient_symmetric<T, D>(a, b, e, sums);
+      return true;
+    case kWeightedDisplacement:
+      weighted_displacement_symmetric<T, D>(a, b, e, sums);
       return true;
     default:
       return false;
@@ -107,7 +177,12 @@ inline int symmetric_width(int op, int dim) {
       return 1;
     case kPressureFluid:
     case kViscosity:
+    case kShifting:
       return dim;
+    case kFieldGradient:
+      return dim * dim;
+    case kWeightedDisplacement:
+      return dim + 1;
     default:
       return 0;
   }

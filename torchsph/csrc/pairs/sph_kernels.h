@@ -17,8 +17,7 @@
 // safe_norm (r = 0 when r2 <= 1e-24, where gradients are defined as zero); the spiky
 // density value takes r = sqrt(r2) for r2 > 0, as spiky_from_squared.
 //
-// (On the CPU the forward density, pressure and viscosity fluid sums take each pair once
-// instead, pairs_symmetric.h.)
+// (On the CPU the forward fluid sums take each pair once instead, pairs_symmetric.h.)
 //
 // Backward rows of the fluid ops use that the fluid-fluid table is symmetric (j is in
 // row i exactly when i is in row j): a source's adjoint is then a sum over its own row,
