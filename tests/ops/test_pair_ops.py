@@ -153,6 +153,30 @@ def test_float32_matches_reference(reference, device):
         torch.testing.assert_close(got, ref, rtol=2e-5, atol=2e-5 * ref.abs().max().item(), msg=name)
 
 
+FLUID_SUMS = ("density_fluid_spiky", "density_fluid_poly6", "viscosity", "pressure_fluid", "shifting",
+              "field_gradient", "weighted_displacement", "kernel_gradient")
+
+
+@pytest.mark.parametrize("kind", ["3d", "2d-periodic"])
+def test_fluid_sums_split_between_threads_match_reference(reference, kind):
+    """The CPU fluid forwards take each pair once and sum the other rows' halves in per-thread
+    buffers: with rows enough for two threads (> 2 x 2048) they still equal the reference, and
+    one and two threads agree to rounding."""
+    x, table, box, values, xb, btable = _scene(kind, n=6000, seed=3)
+    sums = _sums(x, values, table, box, xb, btable)
+    for name in FLUID_SUMS:
+        ref, _ = reference(sums[name])
+        by_threads = {}
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            got, pairs = sums[name]()
+            _assert_fused(pairs, name)
+            by_threads[threads] = got
+            torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-10 * ref.abs().max().item(), msg=name)
+        scale = by_threads[1].abs().max().item()
+        torch.testing.assert_close(by_threads[2], by_threads[1], rtol=1e-12, atol=1e-12 * scale, msg=name)
+
+
 def test_fused_path_builds_no_pair_tensor(compiled, reference, device):
     """The fused sums never touch PairGeometry's cached per-pair tensors; the reference does."""
     x, table, box, values, xb, btable = _scene("3d", device, n=300)
