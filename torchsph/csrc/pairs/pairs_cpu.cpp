@@ -28,7 +28,7 @@
 template <typename T>
 static void symmetric_sums(const torchsph_pairs::PairCall& call, const torchsph_pairs::Args<T>& a) {
   constexpr int64_t kGrain = 2048;
-  const int64_t size = call.n * torchsph_pairs::symmetric_width(call.op, call.dim);
+  const int64_t size = call.outs[0].numel();
   const int64_t threads = torchsph_threads::chunk_threads(call.n, kGrain);
   T* out = call.outs[0].data_ptr<T>();
   at::Tensor extra = at::empty({(threads - 1) * size}, call.outs[0].options());
@@ -65,7 +65,7 @@ std::vector<at::Tensor> pair_sum_cpu(int64_t op, const at::Tensor& xq, const at:
       torchsph_pairs::prepare_call("pair_sum_cpu", op, xq, xs, index, count, m, q, v, vol, g, params, periods);
   AT_DISPATCH_FLOATING_TYPES(call.xq.scalar_type(), "pair_sum_cpu", [&] {
     const auto a = torchsph_pairs::make_args<scalar_t>(call, params, periods);
-    if (torchsph_pairs::symmetric_width(call.op, call.dim) > 0) {
+    if (torchsph_pairs::has_symmetric_form(call.op)) {
       symmetric_sums<scalar_t>(call, a);
       return;
     }

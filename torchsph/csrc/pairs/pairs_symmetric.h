@@ -142,49 +142,30 @@ inline void weighted_displacement_symmetric(const Args<T>& a, int64_t b, int64_t
   });
 }
 
-// Rows [b, e) of op `op` into `sums` when it has a symmetric form here (returns false
-// otherwise), laid out as the op's output.
-template <typename T, int D>
-inline bool run_symmetric(int op, const Args<T>& a, int64_t b, int64_t e, T* sums) {
-  switch (op) {
-    case kDensityFluid:
-      density_symmetric<T, D>(a, b, e, sums);
-      return true;
-    case kPressureFluid:
-      pressure_symmetric<T, D>(a, b, e, sums);
-      return true;
-    case kViscosity:
-      viscosity_symmetric<T, D>(a, b, e, sums);
-      return true;
-    case kShifting:
-      shifting_symmetric<T, D>(a, b, e, sums);
-      return true;
-    case kFieldGradient:
-      field_gradient_symmetric<T, D>(a, b, e, sums);
-      return true;
-    case kWeightedDisplacement:
-      weighted_displacement_symmetric<T, D>(a, b, e, sums);
-      return true;
-    default:
-      return false;
-  }
+// Whether op `op` has a symmetric form here (run_symmetric runs it).
+inline bool has_symmetric_form(int op) {
+  return op == kDensityFluid || op == kPressureFluid || op == kViscosity || op == kShifting ||
+         op == kFieldGradient || op == kWeightedDisplacement;
 }
 
-// Whether op `op` has a symmetric form, and its output's values per row.
-inline int symmetric_width(int op, int dim) {
+// Rows [b, e) of op `op` (has_symmetric_form) into `sums`, laid out as the op's output.
+template <typename T, int D>
+inline void run_symmetric(int op, const Args<T>& a, int64_t b, int64_t e, T* sums) {
   switch (op) {
     case kDensityFluid:
-      return 1;
+      return density_symmetric<T, D>(a, b, e, sums);
     case kPressureFluid:
+      return pressure_symmetric<T, D>(a, b, e, sums);
     case kViscosity:
+      return viscosity_symmetric<T, D>(a, b, e, sums);
     case kShifting:
-      return dim;
+      return shifting_symmetric<T, D>(a, b, e, sums);
     case kFieldGradient:
-      return dim * dim;
+      return field_gradient_symmetric<T, D>(a, b, e, sums);
     case kWeightedDisplacement:
-      return dim + 1;
+      return weighted_displacement_symmetric<T, D>(a, b, e, sums);
     default:
-      return 0;
+      return;
   }
 }
 
