@@ -142,14 +142,14 @@ def test_neighbour_overflow_is_recovered_by_run():
     assert torch.allclose(out.positions, ref.positions, atol=1e-12)
 
 
-def test_fit_capacities_can_shrink_the_tables():
-    """``shrink=True`` sizes both tables to 1.5 x what the state needs, below the default 64 slots
+def test_fit_capacities_sizes_the_tables_both_ways():
+    """By default the tables get 1.5 x what the state needs, below the default 64 slots
     (measured: 48 slots for 27 fluid neighbours, 32 for 19 boundary ones), and the steps give
-    what the larger tables give."""
+    what the larger tables give; ``shrink=False`` only grows them."""
     sc = torchsph.dam_break(dim=3, particles=(6, 6, 6), spacing=0.05, tank=(0.6, 0.6, 0.6), dtype=torch.float64)
     big, small = sc.simulator(), sc.simulator()
-    big.fit_capacities(sc.state)
-    small.fit_capacities(sc.state, shrink=True)
+    big.fit_capacities(sc.state, shrink=False)
+    small.fit_capacities(sc.state)
     fluid, solid = small._tables(sc.state)
     for search, table in ((small.fluid_search, fluid), (small.boundary_search, solid)):
         need = int(table.max_count())
@@ -161,10 +161,37 @@ def test_fit_capacities_can_shrink_the_tables():
         assert not bool(db.neighbor_overflow)
     torch.testing.assert_close(b.positions, a.positions, rtol=0, atol=1e-12)
     caps = (small.fluid_search.capacity, small.boundary_search.capacity)
-    big.fit_capacities(b)  # the default grows only
-    small.fit_capacities(b)
+    big.fit_capacities(b, shrink=False)
+    small.fit_capacities(b, shrink=False)
     assert big.fluid_search.capacity == big.boundary_search.capacity == 64
     assert small.fluid_search.capacity >= caps[0] and small.boundary_search.capacity >= caps[1]
+
+
+def test_fitted_capacity_rounds_to_eight_and_skips_multiples_of_64():
+    from torchsph.spatial.search import fitted_capacity
+
+    assert [fitted_capacity(n) for n in (1, 21, 26, 27, 42, 84)] == [8, 32, 40, 48, 72, 136]
+    assert all(fitted_capacity(n) % 64 and fitted_capacity(n) % 8 == 0 for n in range(1, 200))
+    assert all(fitted_capacity(n) > 1.5 * n for n in range(1, 200))
+
+
+def test_run_shrinks_a_table_twice_too_large():
+    """``run`` refits a table that has at least twice the slots its steps need, and keeps one that
+    is only somewhat too large; the results equal those of the larger table."""
+    sc = torchsph.dam_break(dim=2, particles=(8, 8), spacing=0.05, tank=(0.8, 0.6), dtype=torch.float64)
+    ref, sim = sc.simulator(), sc.simulator()
+    ref.fit_capacities(sc.state, shrink=False)
+    expected = ref.run(sc.state, 6, check_every=3)
+    sim.fit_capacities(sc.state)
+    fitted = sim.fluid_search.capacity
+    sim.fluid_search.capacity = 4 * fitted
+    sim.fit_capacities = lambda *a, **k: None  # run() must do the shrinking itself
+    out = sim.run(sc.state, 6, check_every=3)
+    assert sim.fluid_search.capacity == fitted
+    torch.testing.assert_close(out.positions, expected.positions, rtol=0, atol=1e-12)
+    sim.fluid_search.capacity = fitted + 8
+    sim.run(sc.state, 3, check_every=3)
+    assert sim.fluid_search.capacity == fitted + 8
 
 
 def test_diagnostics_are_tensors_and_bench_fields():

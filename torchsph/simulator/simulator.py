@@ -19,7 +19,7 @@ from torch import nn
 from ..errors import DIVERGENCE_ADVICE, NeighborOverflow, SimulationDiverged
 from ..spatial.box import PeriodicBox
 from ..spatial.hashing import SortedCellTable
-from ..spatial.search import NeighborSearch
+from ..spatial.search import NeighborSearch, fitted_capacity
 from ..spatial.table import NeighborTable
 from ..sph.context import StepContext, pair_geometry
 from ..sph.density import SPHDensity
@@ -330,15 +330,17 @@ class Simulator(nn.Module):
 
     _MAX_FIT_ROUNDS = 8  # the search reports the sizes it needed, so one or two resizes suffice
 
-    def fit_capacities(self, state: ParticleState, headroom: float = 1.5, shrink: bool = False) -> None:
+    def fit_capacities(self, state: ParticleState, headroom: float = 1.5, shrink: bool = True) -> None:
         """Size the neighbour tables for ``state`` (synchronises; call outside the step).
 
-        The tables grow to ``headroom`` times what ``state`` needs; ``shrink=True`` also makes
-        them smaller when they are larger than that (for a differentiable rollout, whose saved
-        tables then take less memory; :meth:`run` grows them again on overflow, a plain loop of
-        ``sim(state)`` calls must watch ``neighbor_overflow``). Raises :class:`NeighborOverflow`
-        when the tables still overflow after they were grown to what the search asked for: a
-        bounded loop, so a state no size can hold fails instead of spinning.
+        The tables get ``headroom`` times what ``state`` needs
+        (:func:`torchsph.spatial.search.fitted_capacity`), smaller or larger than today's;
+        ``shrink=False`` only grows them. Spare slots cost step time as well as memory (the
+        fused pair sums stream the rows), so the default fits both ways; :meth:`run` grows the
+        tables again on overflow, while a plain loop of ``sim(state)`` calls must watch
+        ``neighbor_overflow``. Raises :class:`NeighborOverflow` when the tables still overflow
+        after they were grown to what the search asked for: a bounded loop, so a state no size
+        can hold fails instead of spinning.
         """
         for _ in range(self._MAX_FIT_ROUNDS):
             fluid, solid = self._tables(state)
@@ -359,6 +361,21 @@ class Simulator(nn.Module):
             )
         if self.vorticity is not None:
             self.vorticity.fit_capacities(self.vorticity.occupied_counts(state))
+
+    def _shrink_oversized(self, needs: dict[str, torch.Tensor], headroom: float = 1.5) -> None:
+        """Refit the tables when either has at least twice the slots ``needs`` call for.
+
+        ``needs``: stacked diagnostics of steps that did not overflow. The factor 2 keeps a
+        table whose need wobbles from being resized (and a compiled step retraced) every chunk.
+        """
+        searches = {"fluid": self.fluid_search}
+        if self.has_boundary:
+            searches["boundary"] = self.boundary_search
+        if any(
+            search.capacity >= 2 * fitted_capacity(int(needs[f"{kind}_neighbors_max"].max()), headroom)
+            for kind, search in searches.items()
+        ):
+            self._grow(needs, overflow=False, headroom=headroom, shrink=True)
 
     def _grow(self, needs: dict[str, torch.Tensor], overflow: bool, headroom: float = 1.5, shrink=False) -> None:
         changed = self.fluid_search.fit_needs(
@@ -451,6 +468,7 @@ class Simulator(nn.Module):
                 continue
             self.check_divergence(stacked, start_state.step)  # absolute: the state's own step counter
             self._check_level_cfl(stacked, done)
+            self._shrink_oversized(stacked)
             done += n
             if callback is not None:
                 callback(done, state, stacked)

@@ -143,6 +143,18 @@ def _round_up(n: int, multiple: int = 8) -> int:
     return int(math.ceil(n / multiple) * multiple)
 
 
+def fitted_capacity(need: int, headroom: float = 1.5) -> int:
+    """Slots for a table whose fullest row needs ``need``: ``headroom * need + 1`` rounded up to
+    a multiple of 8, skipping multiples of 64.
+
+    Why skip: an int32 row of 64 slots is 256 bytes, and rows at that stride made the fused pair
+    sums about 1.4x slower than at 63 or 65 slots on the development machine's CPU (the rows'
+    first lines then share cache sets); README, "Performance".
+    """
+    k = _round_up(int(need * headroom) + 1)
+    return k + 8 if k % 64 == 0 else k
+
+
 class NeighborSearch:
     """Holds the capacities of one kind of table and grows them on overflow.
 
@@ -185,14 +197,16 @@ class NeighborSearch:
         )
 
     def fit_needs(self, need_k: int, need_c: int, headroom: float = 1.5, shrink: bool = False) -> bool:
-        """Grow capacities to ``headroom`` times the needs; True if changed.
+        """Grow capacities to ``headroom`` times the needs (:func:`fitted_capacity`); True if changed.
 
-        ``shrink=True`` sets them to that size even when it is smaller than today's (the fused
-        kernels loop to each row's count, so spare slots cost memory, not work: a smaller table
-        is less to write and to keep for backward).
+        ``shrink=True`` sets them to that size even when it is smaller than today's. The fused
+        kernels loop to each row's count, but spare slots still cost time, not only memory: the
+        rows are further apart, so a pair sum streams more cache lines of the table (on the
+        44,649-particle dam break, 56 fluid / 32 boundary slots instead of 64 / 64 made the step
+        1.27x faster on one thread), besides less to write and to keep for backward.
         """
-        new_k = _round_up(int(need_k * headroom) + 1)
-        new_c = _round_up(int(need_c * headroom) + 1)
+        new_k = fitted_capacity(need_k, headroom)
+        new_c = _round_up(int(need_c * headroom) + 1)  # the search's candidate buffer: no table rows
         if not shrink:
             new_k, new_c = max(self.capacity, new_k), max(self.candidate_capacity, new_c)
         changed = (new_k, new_c) != (self.capacity, self.candidate_capacity)
