@@ -89,7 +89,7 @@ def _extensions():
                 include_dirs=include,
                 # -g0: the interpreter's CFLAGS may carry -g (a 12 MB module instead of 0.5 MB; same code)
                 extra_compile_args=build.cpu_cflags(isa) + ["-g0"],
-                extra_link_args=build.CPU_LDFLAGS,
+                extra_link_args=build.cpu_ldflags(),
             )
         )
         modules[kind] = {"isa": isa, "source_hash": build.source_hash(build.CPU_SOURCES)}

@@ -130,3 +130,28 @@ def test_cuda_source_compiles(tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "n.o").stat().st_size > 0
+
+
+def test_cpu_kernels_run_on_torchs_openmp_threads_where_torch_has_them():
+    """Where torch runs on GNU OpenMP the CPU kernels use its thread pool (common/parallel.h):
+    the module says so, and after a threaded kernel call the process maps a single libgomp (the
+    one torch loaded), never a second runtime. Elsewhere they say they run on std::thread."""
+    from pathlib import Path
+
+    from torchsph.spatial import find_neighbors
+
+    ext = _extensions.cpu_extension()
+    if ext is None:
+        pytest.skip("the compiled CPU kernels are not in use in this run")
+    assert ext.threads() == ("torch-openmp" if build.torch_openmp() else "std-thread")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        x = torch.rand(20000, 3, dtype=torch.float64)
+        find_neighbors(x, x, 0.03, 64, 512, backend="compiled")
+    finally:
+        torch.set_num_threads(threads)
+    maps = Path("/proc/self/maps")
+    if maps.is_file():
+        gomp = {line.split()[-1] for line in maps.read_text().splitlines() if "libgomp" in line}
+        assert len(gomp) <= 1, gomp

@@ -45,6 +45,7 @@ def environment_info() -> dict:
             "forced_by_env": os.environ.get(BACKEND_ENV),
             "cpu_isa_forced_by_env": os.environ.get(ISA_ENV),
             "cpu_extension": extension_origin(build.cpu_kind(cpu_isa())),
+            "cpu_kernel_threads": "torch's OpenMP threads (libgomp)" if build.torch_openmp() else "std::thread",
             "cuda_extension": extension_origin("cuda"),
             "prebuilt": prebuilt_summary(),
             "build_cache": str(build.cache_root() / "extensions"),

@@ -61,15 +61,38 @@ def cpu_kind(isa: str) -> str:
     return f"cpu_{isa}"
 
 
+def torch_openmp() -> bool:
+    """Whether this process's torch runs its intra-op threads on GNU OpenMP (``libgomp``).
+
+    Then the CPU kernels are compiled with ``-fopenmp`` and run their chunks on torch's own
+    OpenMP threads (the loader resolves the kernels' ``libgomp.so.1`` to the one torch loaded:
+    one thread pool), instead of short-lived threads that would share the cores with torch's
+    spin-waiting workers (``csrc/common/parallel.h``). Any other runtime (Intel's, LLVM's),
+    or a platform without ``/proc/self/maps``: ``False``, and the kernels use ``std::thread``.
+    """
+    if "ATen parallel backend: OpenMP" not in torch.__config__.parallel_info():
+        return False
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return False
+    return any(Path(line.split()[-1]).name.startswith("libgomp") for line in maps.splitlines() if "/" in line)
+
+
 def cpu_cflags(isa: str) -> list[str]:
     """Compiler flags of the CPU extension for ``isa`` (the lazy and the ahead-of-time build)."""
     cpu_kind(isa)
-    # std::thread parallelism (see neighbors_cpu.cpp for why not OpenMP); no fused multiply-add,
-    # so that squared distances round exactly as torch's separate multiply and add.
-    return ["-O3", "-pthread", "-ffp-contract=off"] + ISA_FLAGS[isa]
+    # No fused multiply-add, so that squared distances round exactly as torch's separate
+    # multiply and add; threads as torch_openmp() says.
+    threads = ["-fopenmp", "-DTORCHSPH_TORCH_OPENMP"] if torch_openmp() else ["-pthread"]
+    return ["-O3", "-ffp-contract=off", *threads] + ISA_FLAGS[isa]
 
 
-CPU_LDFLAGS = ["-pthread"]
+def cpu_ldflags() -> list[str]:
+    """Linker flags of the CPU extension (``-fopenmp`` links the ``libgomp.so.1`` torch has loaded)."""
+    return ["-fopenmp"] if torch_openmp() else ["-pthread"]
+
+
 #: ``--fmad=false``: squared distances round as torch's.
 CUDA_CFLAGS = ["-O3", "--fmad=false"]
 
@@ -109,7 +132,9 @@ def build_directory(kind: str, sources) -> Path:
     and their folder: two installations (checkouts, virtual environments) never share a
     folder, so neither rebuilds the other's build (ninja rebuilds when source paths change)."""
     place = hashlib.sha256(str(SOURCE_DIR).encode()).hexdigest()[:6]
+    threads = "-omp" if kind.startswith("cpu_") and torch_openmp() else ""  # built with -fopenmp
     key = f"{kind}-torch{torch.__version__}-cuda{torch.version.cuda}-{platform.machine()}-{source_hash(sources)}"
+    key += threads
     d = cache_root() / "extensions" / f"{key}-at{place}".replace("+", "_")
     d.mkdir(parents=True, exist_ok=True)
     return d
@@ -170,7 +195,7 @@ def load(kind: str, sources, **kwargs):
 def load_cpu(isa: str):
     """Build the CPU extension for instruction set ``isa`` (a key of :data:`ISA_FLAGS`)."""
     kind = cpu_kind(isa)
-    return load(kind, CPU_SOURCES, extra_cflags=cpu_cflags(isa), extra_ldflags=CPU_LDFLAGS)
+    return load(kind, CPU_SOURCES, extra_cflags=cpu_cflags(isa), extra_ldflags=cpu_ldflags())
 
 
 def load_cuda():

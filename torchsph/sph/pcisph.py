@@ -173,16 +173,17 @@ class PCISPHPressure(nn.Module):
             else:
                 pressure = torch.where(active, (pressure + self.delta * err).clamp(min=0.0), torch.zeros_like(pressure))
             acc_p = self._pressure_acceleration(ctx, pressure, inv_rho_sq)
-            compression = torch.where(active, err.clamp(min=0.0) / rho0, torch.zeros_like(err))
-            err_mean = compression.sum() / n_active
-            err_max = compression.max() if compression.numel() else err_mean
             it += 1
             if it < self.iterations:
                 continue
-            if self.tolerance is None or it >= self.max_iterations:
-                break
+            last = self.tolerance is None or it >= self.max_iterations
+            check = not last and (it - self.iterations) % self.check_every == 0
+            if last or check:  # the statistics of the iteration the solve stops at
+                compression = torch.where(active, err.clamp(min=0.0) / rho0, torch.zeros_like(err))
+                err_mean = compression.sum() / n_active
+                err_max = compression.max() if compression.numel() else err_mean
             # Tolerance mode: one host synchronisation per check (documented cost).
-            if (it - self.iterations) % self.check_every == 0 and float(err_mean) < self.tolerance:
+            if last or (check and float(err_mean) < self.tolerance):
                 break
         return PressureResult(
             acceleration=acc_p,

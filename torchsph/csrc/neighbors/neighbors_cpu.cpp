@@ -14,13 +14,10 @@
 // branches on the data. Without AVX2: SSE2 or scalar compare, and insertion sort.
 // 44,649 points, 2 threads: 26-28 -> 8-10 ms (benchmarks/neighbors.py; README).
 //
-// Parallel loops run on short-lived std::threads, as many as torch.get_num_threads().
-// Not OpenMP: at::parallel_for's OpenMP pragma lives in a header, so it would need
-// -fopenmp and a second OpenMP runtime beside torch's bundled one, whose idle threads
-// spin-wait and slow the torch ops of the rest of the step down. For the same reason the
-// kernel starts no torch parallel op itself (outputs are allocated empty and written here):
-// torch's OpenMP workers spin for a while after each region, and a spinning worker halves
-// the time the kernel's own threads get on a 2-core machine (measured: 10.8 -> 7.6 ms).
+// Parallel loops: common/parallel.h (torch's own OpenMP threads where torch runs on GNU
+// OpenMP, else short-lived std::threads), as many as torch.get_num_threads(); never a second
+// OpenMP runtime, whose idle threads would spin-wait beside torch's. The kernel starts no
+// torch parallel op itself (outputs are allocated empty and written here).
 #include <ATen/Parallel.h>
 #include <torch/extension.h>
 
@@ -752,4 +749,7 @@ std::vector<torch::Tensor> neighbors_in_table_cpu(torch::Tensor query, torch::Te
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("neighbors_cpu", &neighbors_cpu, "fixed-capacity neighbour table");
   m.def("neighbors_in_table_cpu", &neighbors_in_table_cpu, "fixed-capacity neighbour table, prebuilt sources");
+  m.def(
+      "threads", [] { return torchsph_threads::uses_torch_openmp() ? "torch-openmp" : "std-thread"; },
+      "what the kernels' parallel loops run on (common/parallel.h)");
 }
