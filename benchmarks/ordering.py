@@ -7,13 +7,18 @@ particles have moved away from their initial lattice order, then times one step 
 state in three memory orders, alternated round by round (median of ``--rounds``):
 
 * ``as run``: the order the scene was built in (lattice order at step 0);
-* ``cell order``: sorted by the flat key of support-radius cells (what a reordering step,
-  issue 12, would keep the particles in);
+* ``cell order``: sorted by support-radius cells (:func:`torchsph.simulator.ordering.cell_order`,
+  the order ``Simulator.run`` steps the particles in);
 * ``random order``: a random permutation (the worst case: inputs in no spatial order).
 
 The physics is the same in all three (a permutation of the particles); only the memory
 locality of the neighbour gathers differs. Also prints each order's mean ``|i - j|`` over the
 fluid neighbour pairs (a locality measure). One line per order on stdout.
+
+Then ``Simulator.run`` itself: ``--run-steps`` steps from the random order with the default
+sorting (``sort_every=100``: the settled state's step is a multiple, so it sorts before the
+first step) and with ``sort_every=0``, alternated, median per step; the sorting's own cost
+(a sort and the gathers back to the caller's order) is inside the first.
 """
 
 from __future__ import annotations
@@ -25,27 +30,7 @@ import time
 import torch
 
 import torchsph
-
-
-def permuted(state, perm: torch.Tensor):
-    """``state`` with its particles in the order ``perm`` ``(N,)`` (single scene, no vorticity)."""
-    return state.replace(
-        positions=state.positions[perm].contiguous(),
-        velocities=state.velocities[perm].contiguous(),
-        masses=state.masses[perm].contiguous(),
-        particle_type=state.particle_type[perm],
-        active=state.active[perm],
-    )
-
-
-def cell_order(positions: torch.Tensor, cell: float) -> torch.Tensor:
-    """The permutation ``(N,)`` that sorts ``positions`` ``(N, dim)`` by flat cell key (cells of ``cell`` m)."""
-    c = torch.floor(positions / cell).long()
-    c = c - c.min(0).values
-    key = c[:, 0]
-    for a in range(1, c.shape[1]):
-        key = key * (int(c[:, a].max()) + 1) + c[:, a]
-    return torch.argsort(key, stable=True)
+from torchsph.simulator.ordering import cell_order
 
 
 def pair_spread(sim, state) -> float:
@@ -62,16 +47,18 @@ def main(argv=None) -> None:
     p.add_argument("--settle", type=int, default=500, help="steps run before the timing (default 500 = 1 s)")
     p.add_argument("--rounds", type=int, default=6)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--run-steps", type=int, default=10, help="steps of each timed Simulator.run (0: skip)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     scene = torchsph.dam_break()
     sim = scene.simulator(track_enstrophy=False)
     state = sim.run(scene.state, args.settle, check_every=50)
     g = torch.Generator().manual_seed(args.seed)
+    state = state.replace(cell_order=None)
     orders = {
         "as run": state,
-        "cell order": permuted(state, cell_order(state.positions, sim.config.support_radius)),
-        "random order": permuted(state, torch.randperm(state.num_particles, generator=g)),
+        "cell order": state.take(cell_order(state, sim.config.support_radius)),
+        "random order": state.take(torch.randperm(state.num_particles, generator=g)),
     }
     times = {name: [] for name in orders}
     for s in orders.values():  # warm-up
@@ -88,6 +75,20 @@ def main(argv=None) -> None:
         t = statistics.median(times[name])
         print(f"{name:>13}: step {t:.3f} s ({t / base:.3f}x as run), mean |i - j| over fluid pairs "
               f"{pair_spread(sim, s):,.0f}")
+    if args.run_steps > 0:
+        runs = {"run, sorted (sort_every=100)": 100, "run, never sorted (sort_every=0)": 0}
+        per_step = {name: [] for name in runs}
+        for k in range(args.rounds):
+            for name, every in runs.items() if k % 2 == 0 else reversed(runs.items()):
+                t0 = time.perf_counter()
+                sim.run(orders["random order"], args.run_steps, check_every=args.run_steps, sort_every=every)
+                per_step[name].append((time.perf_counter() - t0) / args.run_steps)
+        print(f"Simulator.run of {args.run_steps} steps from the random order, median per step:")
+        for name, t in per_step.items():
+            print(f"  {name}: {statistics.median(t):.3f} s")
+        ratios = [b / a for a, b in zip(*per_step.values())]
+        print(f"  never sorted / sorted: {statistics.median(ratios):.3f} (rounds: "
+              + ", ".join(f"{r:.3f}" for r in ratios) + ")")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -39,6 +39,11 @@ class ParticleState:
         vorticity: the multi-level vorticity's carried state
             (:class:`torchsph.vorticity.VorticityState`), or ``None`` when it is off or
             not yet initialised.
+        cell_order: optional ``(N,)`` int64 permutation, the memory order
+            :meth:`Simulator.run` stepped these particles in since its last sort (position
+            ``k`` held particle ``cell_order[k]``; :mod:`torchsph.simulator.ordering`). Only
+            a hint: a run given it continues in that order, so a resumed run reproduces the
+            uninterrupted one bit for bit; any permutation gives the same physics.
     """
 
     positions: torch.Tensor
@@ -49,6 +54,7 @@ class ParticleState:
     batch: torch.Tensor | None = None
     step: int = 0
     vorticity: object | None = None
+    cell_order: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         x = self.positions
@@ -63,6 +69,10 @@ class ParticleState:
         }
         if self.batch is not None:
             expected["batch"] = (self.batch, (n,))
+        if self.cell_order is not None:
+            expected["cell_order"] = (self.cell_order, (n,))
+            if self.cell_order.dtype != torch.int64:
+                raise ValueError(f"cell_order must be an int64 tensor, got {self.cell_order.dtype}")
         for name, (t, shape) in expected.items():
             if tuple(t.shape) != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
@@ -82,6 +92,24 @@ class ParticleState:
     def replace(self, **changes) -> ParticleState:
         return dataclasses.replace(self, **changes)
 
+    def take(self, index: torch.Tensor) -> ParticleState:
+        """The particles ``index`` (``(M,)`` int64, into ``0 .. N - 1``) in that order.
+
+        Every per-particle field is gathered, the carried vorticity's per-particle part too
+        (its grid part does not depend on the order); ``step`` is kept, ``cell_order`` dropped
+        (it described the old positions). Differentiable in the floating-point fields (a gather).
+        """
+        return ParticleState(
+            positions=self.positions[index],
+            velocities=self.velocities[index],
+            masses=self.masses[index],
+            particle_type=self.particle_type[index],
+            active=self.active[index],
+            batch=None if self.batch is None else self.batch[index],
+            step=self.step,
+            vorticity=None if self.vorticity is None else self.vorticity.take(index),
+        )
+
     def to(self, device=None, dtype=None) -> ParticleState:
         """Copy to ``device``; ``dtype`` converts the floating-point fields only."""
 
@@ -99,6 +127,7 @@ class ParticleState:
             batch=move(self.batch, False),
             step=self.step,
             vorticity=None if self.vorticity is None else self.vorticity.to(device=device, dtype=dtype),
+            cell_order=move(self.cell_order, False),
         )
 
     @staticmethod

@@ -3,7 +3,8 @@
 A checkpoint is a ``torch.save`` file of plain containers, tensors and numbers only, so
 it loads with ``torch.load(path, weights_only=True)`` (no pickled classes):
 
-* ``state``: the :class:`ParticleState` tensors and its host ``step`` counter,
+* ``state``: the :class:`ParticleState` tensors (with the run's ``cell_order``, so that a
+  resumed run steps in the same memory order) and its host ``step`` counter,
 * ``vorticity``: the carried vorticity state (a dataclass with tensor fields, or
   nested dataclasses/lists/dicts of them), encoded by :func:`encode_object`,
 * ``capacities``: the simulator's neighbour-table (and vorticity eigen-solve) capacities,
@@ -22,7 +23,8 @@ from ..state import ParticleState
 from .atomic import atomic_path
 
 FORMAT_VERSION = 1
-_STATE_TENSORS = ("positions", "velocities", "masses", "particle_type", "active", "batch")
+_STATE_TENSORS = ("positions", "velocities", "masses", "particle_type", "active", "batch", "cell_order")
+_OPTIONAL_TENSORS = ("batch", "cell_order")
 
 
 def _allowed_classes() -> dict[str, type]:
@@ -144,7 +146,7 @@ def _checked_fields(path, data: dict) -> dict:
     fields = {}
     for name in _STATE_TENSORS:
         t = st.get(name)
-        if name == "batch" and t is None:
+        if name in _OPTIONAL_TENSORS and t is None:
             fields[name] = None
             continue
         if not isinstance(t, torch.Tensor):

@@ -32,6 +32,7 @@ from ..timing import NO_TIMER, StageTimer
 from ..vorticity import MultiLevelVorticity, enstrophy
 from .config import BOUNDARY_PRESSURE_FACTORS, SPHConfig
 from .diagnostics import StepDiagnostics
+from .ordering import CellOrder
 
 
 class Simulator(nn.Module):
@@ -433,11 +434,19 @@ class Simulator(nn.Module):
         steps: int,
         check_every: int = 10,
         callback: Callable[[int, ParticleState, dict[str, torch.Tensor]], None] | None = None,
+        sort_every: int = 100,
     ) -> ParticleState:
         """Advance ``steps`` steps with checks every ``check_every`` steps.
 
         ``callback(step, state, stacked_diagnostics)`` is called after each checked
         chunk with the number of steps done so far. Raises :class:`SimulationDiverged`.
+
+        ``sort_every``: the steps see the particles in cell order (:mod:`.ordering`), sorted
+        before every step whose ``state.step`` is a multiple of ``sort_every`` (0: never).
+        The callback and the returned state have the order of ``state``, and carry the
+        internal order as ``cell_order``, so a run resumed from them reproduces the
+        uninterrupted one. With state hooks (emitters and sinks fill fixed particle slots)
+        the run never sorts.
         """
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
@@ -445,13 +454,18 @@ class Simulator(nn.Module):
             raise ValueError(f"check_every must be >= 1, got {check_every}")
         self.validate_state(state)
         self.fit_capacities(state)
+        order = CellOrder(sort_every, self.fluid_search.radius)
+        if self.state_hooks:
+            order.every = 0
+        state = order.start(state)
         done = 0
         while done < steps:
             n = min(check_every, steps - done)
-            start_state, diags = state, []
+            start_state, start_order, diags = state, order.ids, []
             for _ in range(n):
                 for hook in self.state_hooks:  # emitters / sinks: pure functions of the state
                     state = hook(state)
+                state = order.before_step(state)
                 state, d = self(state)
                 diags.append(d)
             stacked = StepDiagnostics.stack(diags)
@@ -464,12 +478,12 @@ class Simulator(nn.Module):
                     # Occupied-cell counts are exact even in an overflowed step (they come
                     # before the compaction), so one regrowth suffices.
                     self.vorticity.fit_capacities(stacked["occupied_cells"].amax(0).tolist())
-                state = start_state
+                state, order.ids = start_state, start_order
                 continue
             self.check_divergence(stacked, start_state.step)  # absolute: the state's own step counter
             self._check_level_cfl(stacked, done)
             self._shrink_oversized(stacked)
             done += n
             if callback is not None:
-                callback(done, state, stacked)
-        return state
+                callback(done, order.user_order(state), stacked)
+        return order.user_order(state)

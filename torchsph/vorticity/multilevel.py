@@ -86,6 +86,10 @@ class VorticityState:
             num_scenes=self.num_scenes,
         )
 
+    def take(self, index: torch.Tensor) -> VorticityState:
+        """The per-particle vorticity of the particles ``index`` ``(M,)``; the levels unchanged."""
+        return dataclasses.replace(self, particle_vorticity=self.particle_vorticity[index])
+
 
 @dataclasses.dataclass(frozen=True)
 class VorticityDiagnostics:
