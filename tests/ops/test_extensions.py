@@ -155,3 +155,5 @@ def test_cpu_kernels_run_on_torchs_openmp_threads_where_torch_has_them():
     if maps.is_file():
         gomp = {line.split()[-1] for line in maps.read_text().splitlines() if "libgomp" in line}
         assert len(gomp) <= 1, gomp
+        if build.torch_openmp():
+            assert len(gomp) == 1, gomp

@@ -73,6 +73,8 @@ class CellOrder:
         self.every = every
         self.radius = float(radius)
         self.ids: torch.Tensor | None = None  # None: the caller's order
+        self._inverse: torch.Tensor | None = None  # position of each caller's particle, for ids
+        self._inverse_of: torch.Tensor | None = None  # the ids _inverse was computed for
 
     def start(self, state: ParticleState) -> ParticleState:
         """The caller's ``state`` in the internal order its ``cell_order`` names (if that is a
@@ -99,6 +101,8 @@ class CellOrder:
         """``state`` (internal order) in the caller's order, carrying the order as ``cell_order``."""
         if self.ids is None:
             return state
-        inverse = torch.empty_like(self.ids)
-        inverse[self.ids] = torch.arange(self.ids.shape[0], device=self.ids.device)
-        return state.take(inverse).replace(cell_order=self.ids)
+        if self._inverse_of is not self.ids:  # once per sort, not per callback
+            self._inverse = torch.empty_like(self.ids)
+            self._inverse[self.ids] = torch.arange(self.ids.shape[0], device=self.ids.device)
+            self._inverse_of = self.ids
+        return state.take(self._inverse).replace(cell_order=self.ids)

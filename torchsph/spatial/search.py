@@ -148,8 +148,8 @@ def fitted_capacity(need: int, headroom: float = 1.5) -> int:
     a multiple of 8, skipping multiples of 64.
 
     Why skip: an int32 row of 64 slots is 256 bytes, and rows at that stride made the fused pair
-    sums about 1.4x slower than at 63 or 65 slots on the development machine's CPU (the rows'
-    first lines then share cache sets); README, "Performance".
+    sums about 1.4x slower than at 63 or 65 slots on the development machine's CPU (a stride
+    effect of its caches, measured, not analysed further); README, "Performance".
     """
     k = _round_up(int(need * headroom) + 1)
     return k + 8 if k % 64 == 0 else k
