@@ -29,6 +29,7 @@ run() {
   codes+=("$rc")
 }
 
+run check_kernels 120 "$PY" -m torchsph check-kernels --device cuda
 run cuda_tests 240 "$PY" -m pytest -q -m cuda -rs -p no:cacheprovider
 run neighbors 60 "$PY" benchmarks/neighbors.py --device cuda --sizes 44649 1000000 --repeats 11 --torch-max 44649
 run step_plain 60 "$PY" -m torchsph bench --scene dam_break --steps 50 --warmup 10 --device cuda --json
@@ -48,6 +49,6 @@ for i in "${!names[@]}"; do
   [ "$rc" -ne 0 ] && [ "$rc" -ne 124 ] && verdict="FAILED (exit $rc)"
   [ "$rc" -ne 0 ] && status=1
   printf '%-16s %s\n' "${names[$i]}" "$verdict"
-  grep -E "passed|failed|steps_per_s|step_s|ms|trajectories|overhead" "$OUT/${names[$i]}.log" | tail -n 4 | sed 's/^/    /'
+  grep -E "passed|failed|FAILED|DIFFERS|steps_per_s|step_s|ms|trajectories|overhead" "$OUT/${names[$i]}.log" | tail -n 4 | sed 's/^/    /'
 done
 exit $status

@@ -1,5 +1,5 @@
-"""Command line: ``torchsph simulate``, ``bench``, ``generate``, ``train`` / ``rollout``, ``info`` and
-``build-ext``, one module each."""
+"""Command line: ``torchsph simulate``, ``bench``, ``generate``, ``train`` / ``rollout``,
+``info`` (with ``check-kernels``) and ``build-ext``, one module each."""
 
 from __future__ import annotations
 

@@ -8,7 +8,7 @@ import platform
 
 import torch
 
-from ..ops import build
+from ..ops import backends, build
 from ..ops.backends import (
     BACKEND_ENV,
     ISA_ENV,
@@ -19,6 +19,7 @@ from ..ops.backends import (
     torch_scatter_available,
 )
 from ..spatial.search import available_backends
+from ..sph import pairsum
 from ..version import __version__
 
 #: What has actually been run on a GPU. Update only after a real run (README, CHANGELOG).
@@ -50,6 +51,11 @@ def environment_info() -> dict:
             "prebuilt": prebuilt_summary(),
             "build_cache": str(build.cache_root() / "extensions"),
         },
+        "cuda_pair_sum_check": {
+            f"cuda:{i}": backends.check_status(pairsum.CHECK_FAMILY, torch.device("cuda", i))
+            for i in range(torch.cuda.device_count())
+        }
+        or "no CUDA device (the fused pair sums check themselves against the reference on a GPU's first use)",
         "cuda_status": "verified on a GPU"
         if CUDA_VERIFIED
         else "unverified: the CUDA kernel and CUDA paths have never run on a GPU (the kernel is compile-checked)",
@@ -63,8 +69,32 @@ def cmd_info(args) -> int:
     return 0
 
 
+def cmd_check_kernels(args) -> int:
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda requested but torch.cuda.is_available() is False")
+    if backend_for(device) != "compiled":
+        raise ValueError(f"--device {args.device}: no compiled kernels to check there (see `torchsph info`)")
+    differences = backends.recheck(pairsum.CHECK_FAMILY, device)
+    for line in differences:
+        print(f"DIFFERS  {line}")
+    path = backends.check_record_path(pairsum.CHECK_FAMILY, device)
+    verdict = "passed" if not differences else f"FAILED ({len(differences)} differences)"
+    print(f"fused pair sums on {device} against the torch reference: {verdict}; recorded in {path}")
+    return 0 if not differences else 1
+
+
 def register(sub) -> None:
-    """Add the ``info`` command."""
+    """Add the ``info`` and ``check-kernels`` commands."""
     p = sub.add_parser("info", help="versions, devices and backends")
     p.add_argument("--json", action="store_true")
     p.set_defaults(fn=cmd_info)
+    p = sub.add_parser(
+        "check-kernels",
+        help="compare the fused pair sums with the torch reference on a device (values and gradients)",
+        description="Runs the self-check of the fused SPH pair sums (torchsph.sph.pair_check) on --device and "
+        "records the outcome; on CUDA the fused sums run by default only after it passed. Exit status 1 when "
+        "a sum differs.",
+    )
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu", help="cpu or cuda[:N]")
+    p.set_defaults(fn=cmd_check_kernels)

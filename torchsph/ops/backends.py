@@ -6,6 +6,8 @@ Every layer asks here (never by importing an optional package itself):
 * :func:`resolve_backend` / :func:`backend_for`: ``"compiled"`` or ``"torch"`` for a device;
 * :func:`cpu_extension` / :func:`cuda_extension`: the built extension module, or ``None``;
   :func:`call_kernel` runs one of its entry points on a device;
+* :func:`kernels_checked`: whether a family of compiled kernels passed its self-check on a
+  device (see "Self-checks" below);
 * :func:`torch_scatter_available`, :func:`h5py_available`: optional packages.
 
 Environment:
@@ -24,13 +26,27 @@ prebuilt module was not used (nothing is said when the install had none).
 
 When a build fails in ``auto`` mode, one warning names the reason and the pure-torch path
 runs; in ``compiled`` mode the failure is raised.
+
+Self-checks: on the device types of :data:`CHECKED_DEVICE_TYPES` (CUDA, whose kernels this
+project's CI compiles but cannot run), a family of kernels (``"pair_sum"``: the fused SPH sums)
+runs by default only after its check (registered with :func:`register_check` by the layer that
+owns the reference; :mod:`torchsph.sph.pair_check` for the pair sums) compared it with the
+pure-torch reference on that device and found no difference. The outcome is recorded in the
+cache (``<cache>/checks/``, one JSON file per kernel build, family and GPU model), so the check
+runs once per build and GPU; a failed check warns once, names what differed and leaves the
+family on the reference (``compiled`` mode raises instead). Delete the record to check again.
 """
 
 from __future__ import annotations
 
+import datetime
 import importlib.util
+import json
 import os
+import platform
 import warnings
+from collections.abc import Callable
+from pathlib import Path
 
 import torch
 
@@ -46,6 +62,13 @@ ISA_FLAGS = build.ISA_FLAGS
 _cache: dict[str, object] = {}
 _origin: dict[str, str] = {}
 _warned: set[str] = set()
+
+#: Device types whose compiled kernels run by default only after their self-check passed.
+CHECKED_DEVICE_TYPES = ("cuda",)
+#: family -> check(device) returning what differed from the reference (empty: passed).
+_checks: dict[str, Callable[[torch.device], list[str]]] = {}
+#: (family, device) -> outcome in this process.
+_checked: dict[tuple[str, str], bool] = {}
 
 
 def requested_backend() -> str:
@@ -202,6 +225,97 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     if backend == "auto":
         return backend_for(torch.device(device))
     return backend
+
+
+def register_check(family: str, check: Callable[[torch.device], list[str]]) -> None:
+    """Register ``check(device) -> [difference, ...]`` as the self-check of kernel ``family``."""
+    _checks[family] = check
+
+
+def check_record_path(family: str, device: torch.device) -> Path:
+    """Where the outcome of ``family``'s check on ``device`` is recorded: one file per kernel
+    build (torch, CUDA, sources), family and device model."""
+    device = torch.device(device)
+    kind = "cuda" if device.type == "cuda" else build.cpu_kind(cpu_isa())
+    model = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
+    model = "".join(c if c.isalnum() else "_" for c in model)
+    build_key = f"torch{torch.__version__}-cuda{torch.version.cuda}-{build.module_name(kind, build.sources_of(kind))}"
+    return build.cache_root() / "checks" / f"{family}-{build_key}-{model}.json".replace("+", "_")
+
+
+def _run_check(family: str, device: torch.device, quiet: bool = False) -> bool:
+    path = check_record_path(family, device)
+    record = None
+    if path.is_file():
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, ValueError):
+            record = None  # unreadable: check again
+    if record is None:
+        if family not in _checks:
+            raise RuntimeError(f"no self-check is registered for the {family} kernels")
+        differences = [str(d) for d in _checks[family](device)]
+        record = {
+            "family": family,
+            "device": str(device),
+            "record": path.name,
+            "passed": not differences,
+            "differences": differences,
+            "torch": torch.__version__,
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(record, indent=1))
+    if record.get("passed") or quiet:
+        return bool(record.get("passed"))
+    message = (
+        f"torchsph: the compiled {family} kernels on {device} failed their check against the pure-torch "
+        f"reference ({'; '.join(record.get('differences', [])) or 'no details'}; recorded in {path})"
+    )
+    if requested_backend() == "compiled":
+        raise RuntimeError(message)
+    _warn_once(f"check-{family}-{device}", message + "; using the reference. Delete the record to check again.")
+    return False
+
+
+def check_status(family: str, device: torch.device) -> str:
+    """What the cache records of ``family``'s check on ``device``: ``"passed"``,
+    ``"failed: <differences>"``, or ``"not checked yet"`` (read only; runs nothing)."""
+    path = check_record_path(family, device)
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return "not checked yet"
+    return "passed" if record.get("passed") else "failed: " + "; ".join(record.get("differences", []))
+
+
+def recheck(family: str, device: torch.device) -> list[str]:
+    """Run ``family``'s check on ``device`` again (replacing its record); returns the differences."""
+    device = torch.device(device)
+    check_record_path(family, device).unlink(missing_ok=True)
+    _checked.pop((family, str(device)), None)
+    _run_check(family, device, quiet=True)
+    return json.loads(check_record_path(family, device).read_text())["differences"]
+
+
+# A constant of a traced graph, as resolve_backend: the outcome is fixed for the process.
+@torch.compiler.assume_constant_result
+def kernels_checked(family: str, device: torch.device) -> bool:
+    """True when kernel ``family`` may run on ``device``: always on device types outside
+    :data:`CHECKED_DEVICE_TYPES`; elsewhere once its self-check has passed (run on the first
+    call per process and device unless the cache holds its record; see the module docstring).
+
+    The check runs kernels and reads their results on the host: the first call on a CUDA
+    device must come outside CUDA-graph capture (the simulator's warm-up steps make it)."""
+    device = torch.device(device)
+    if device.type not in CHECKED_DEVICE_TYPES:
+        return True
+    if device.type == "cuda" and device.index is None:
+        device = torch.device("cuda", torch.cuda.current_device())
+    key = (family, str(device))
+    if key not in _checked:
+        _checked[key] = _run_check(family, device)
+    return _checked[key]
 
 
 def available_backends() -> list[str]:

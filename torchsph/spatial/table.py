@@ -54,6 +54,11 @@ class NeighborTable:
         pad = values.new_zeros((1,) + tuple(values.shape[1:]))
         return torch.cat([values, pad], dim=0)[self.index]
 
+    def to(self, device: torch.device | str) -> NeighborTable:
+        """The same table with its tensors on ``device``."""
+        moved = {k: getattr(self, k).to(device) for k in ("index", "count", "overflow", "max_candidates")}
+        return dataclasses.replace(self, **moved)
+
     def max_count(self) -> torch.Tensor:
         return self.count.max() if self.count.numel() else self.count.new_zeros(())
 

@@ -9,4 +9,9 @@
 * :mod:`~torchsph.sph.boundary`: Akinci boundary particles and their volumes.
 * :mod:`~torchsph.sph.shifting`: Fickian particle shifting (periodic boxes).
 * :mod:`~torchsph.sph.integrate`: symplectic Euler.
+* :mod:`~torchsph.sph.pairsum`: the pair-sum seam (fused custom ops or the torch reference);
+  :mod:`~torchsph.sph.pair_check`: the fused sums' self-check against the reference, which
+  importing this package registers (:func:`torchsph.ops.backends.register_check`).
 """
+
+from . import pair_check  # noqa: F401  (registers the self-check of the fused pair sums)

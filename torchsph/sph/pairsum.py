@@ -24,6 +24,11 @@ only by the corrected velocity gradient) runs the reference.
   :func:`kernel_gradient_sum` -- the SPH velocity gradient and curl and the confinement's
   location vectors (:mod:`torchsph.vorticity`).
 
+On CUDA the fused sums run by default only once they have passed their self-check against the
+reference on that GPU (:mod:`torchsph.sph.pair_check`, through
+:func:`torchsph.ops.backends.kernels_checked`); :func:`implementation` pins one side for a block
+of code (the check itself, tests, comparisons).
+
 Units follow the inputs: positions in m, masses in kg, densities in kg/m^dim, ``h`` in m.
 Every sum is differentiable with respect to positions and the per-particle values, and
 padding slots of the table add exactly zero.
@@ -31,7 +36,8 @@ padding slots of the table add exactly zero.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 
 import torch
 
@@ -48,6 +54,25 @@ from .kernels import (
     viscosity_laplacian_constant,
 )
 
+#: The family name of the fused pair sums in :func:`torchsph.ops.backends.kernels_checked`.
+CHECK_FAMILY = "pair_sum"
+#: What :func:`implementation` pinned: ``None`` (the default choice), ``"reference"`` or ``"fused"``.
+_pinned: str | None = None
+
+
+@contextlib.contextmanager
+def implementation(which: str) -> Iterator[None]:
+    """Within the block, run the pure-torch ``"reference"`` sums everywhere, or the ``"fused"``
+    ops wherever they are compiled and fit the call, without waiting for their self-check."""
+    global _pinned
+    if which not in ("reference", "fused"):
+        raise ValueError(f"implementation must be 'reference' or 'fused', got {which!r}")
+    before, _pinned = _pinned, which
+    try:
+        yield
+    finally:
+        _pinned = before
+
 
 def _gather(pairs: PairGeometry, values: torch.Tensor) -> torch.Tensor:
     """Per-source ``values`` ``(Ns, ...)`` in the table's ``(N, K, ...)`` slots (0 on padding)."""
@@ -60,8 +85,11 @@ def fused_available(pairs: PairGeometry, *values: torch.Tensor | None) -> bool:
     Needs float32 or float64 positions of dim 2 or 3, every tensor (sources, values, table)
     on the positions' device with their dtype (int32 table), and compiled kernels for that
     device (:func:`torchsph.ops.backends.resolve_backend`; ``TORCHSPH_NEIGHBOR_BACKEND=torch``
-    turns them off).
+    turns them off) that have passed their self-check there (CUDA; :func:`implementation`
+    overrides both the check and this choice).
     """
+    if _pinned == "reference":
+        return False
     x = pairs.x_query
     if x.dim() != 2 or x.shape[1] not in (2, 3) or x.dtype not in (torch.float32, torch.float64):
         return False
@@ -71,7 +99,9 @@ def fused_available(pairs: PairGeometry, *values: torch.Tensor | None) -> bool:
     for t in (pairs.x_source, *values):
         if t is not None and (t.dtype != x.dtype or t.device != x.device):
             return False
-    return backends.resolve_backend("auto", x.device) == "compiled"
+    if backends.resolve_backend("auto", x.device) != "compiled":
+        return False
+    return _pinned == "fused" or backends.kernels_checked(CHECK_FAMILY, x.device)
 
 
 def _is_fluid(pairs: PairGeometry) -> bool:
