@@ -1,6 +1,6 @@
-"""The fused pair sums' self-check (torchsph.sph.pair_check) and the gate that keeps unchecked
-kernels off on the checked device types (torchsph.ops.backends.kernels_checked), exercised on the
-CPU by treating it as a checked device type."""
+"""The fused ops' self-checks (torchsph.sph.pair_check, torchsph.vorticity.transfer_check) and the
+gate that keeps unchecked kernels off on the checked device types
+(torchsph.ops.backends.kernels_checked), exercised on the CPU by treating it as a checked device type."""
 
 import json
 
@@ -8,15 +8,20 @@ import pytest
 import torch
 
 from torchsph.ops import backends
+from torchsph.ops import grid as grid_ops
 from torchsph.ops import pairs as fused
+from torchsph.spatial import search, search_check
 from torchsph.sph import pair_check, pairsum
 from torchsph.sph.context import pair_geometry
 from torchsph.sph.kernels import spiky_from_squared
+from torchsph.vorticity import transfer_check
 
 
-def test_check_passes_on_the_compiled_kernels(compiled, device):
-    """On a GPU machine this is the CUDA check itself (benchmarks/gpu.sh runs it)."""
+def test_checks_pass_on_the_compiled_kernels(compiled, device):
+    """On a GPU machine these are the CUDA checks themselves (benchmarks/gpu.sh runs them)."""
     assert pair_check.check_pair_sums(device) == []
+    assert transfer_check.check_grid_transfers(device) == []
+    assert search_check.check_neighbor_search(device) == []
 
 
 @pytest.fixture
@@ -36,6 +41,35 @@ def test_check_names_a_wrong_value_and_a_wrong_gradient(compiled, cpu_only):
     assert any(line.startswith("viscosity (2D periodic float64): d/dx") for line in found), found
     assert not any(line.startswith("viscosity") and "values" in line for line in found), found
     assert all(line.split(" (")[0] in ("pressure_fluid", "viscosity") for line in found), found
+
+
+def test_grid_check_names_a_wrong_gather_gradient(compiled, cpu_only):
+    real = grid_ops.grid_gather
+    compiled.setattr(grid_ops, "grid_gather", lambda x, *a: real(x, *a) + 1e3 * (x - x.detach())[:, :1])
+    found = transfer_check.check_grid_transfers("cpu")
+    assert any(line.startswith("grid_gather (3D periodic float64): d/dx") for line in found), found
+    assert all(line.startswith("grid_gather") and "d/dx" in line for line in found), found
+
+
+def test_neighbor_check_names_a_wrong_count(compiled, cpu_only):
+    real = search.neighbors_op
+    compiled.setattr(search, "neighbors_op", lambda *a: (lambda t: (t[0], t[1] + 1, *t[2:]))(real(*a)))
+    found = search_check.check_neighbor_search("cpu")
+    assert "neighbors (3d-batched float64, capacity 64, queries = sources): count differs" in found, found
+    assert not any("prebuilt table" in line for line in found), found  # another op, unchanged
+
+
+def test_gate_keeps_an_unchecked_search_on_the_reference(checked_cpu):
+    backends.register_check(search.CHECK_FAMILY, lambda device: ["neighbors: count differs"])
+    calls = []
+    real = search.neighbors_op
+    checked_cpu.setattr(search, "neighbors_op", lambda *a: calls.append(1) or real(*a))
+    x = torch.rand(100, 3)
+    with pytest.warns(RuntimeWarning, match="neighbors kernels on cpu failed their check"):
+        search.find_neighbors(x, x, 0.2, 64, 256)
+    assert not calls
+    search.find_neighbors(x, x, 0.2, 64, 256, backend="compiled")  # asked for by name: runs
+    assert len(calls) == 1
 
 
 @pytest.fixture
@@ -102,5 +136,6 @@ def test_check_kernels_command(compiled, cpu_only, tmp_path, capsys):
     compiled.setenv("TORCHSPH_CACHE_DIR", str(tmp_path))
     assert main(["check-kernels", "--device", "cpu"]) == 0
     out = capsys.readouterr().out
-    assert "fused pair sums on cpu against the torch reference: passed" in out
-    assert backends.check_status(pairsum.CHECK_FAMILY, "cpu") == "passed"
+    for family in ("neighbors", "pair_sum", "grid_transfer"):
+        assert f"compiled {family} kernels on cpu against the torch reference: passed" in out
+        assert backends.check_status(family, "cpu") == "passed"

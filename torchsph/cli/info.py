@@ -18,9 +18,14 @@ from ..ops.backends import (
     prebuilt_summary,
     torch_scatter_available,
 )
+from ..spatial.search import CHECK_FAMILY as NEIGHBORS_FAMILY
 from ..spatial.search import available_backends
 from ..sph import pairsum
 from ..version import __version__
+from ..vorticity import transfer
+
+#: The families of fused ops with a self-check (:func:`torchsph.ops.backends.kernels_checked`).
+CHECKED_FAMILIES = (NEIGHBORS_FAMILY, pairsum.CHECK_FAMILY, transfer.CHECK_FAMILY)
 
 #: What has actually been run on a GPU. Update only after a real run (README, CHANGELOG).
 CUDA_VERIFIED = False
@@ -51,11 +56,13 @@ def environment_info() -> dict:
             "prebuilt": prebuilt_summary(),
             "build_cache": str(build.cache_root() / "extensions"),
         },
-        "cuda_pair_sum_check": {
-            f"cuda:{i}": backends.check_status(pairsum.CHECK_FAMILY, torch.device("cuda", i))
+        "cuda_kernel_checks": {
+            f"cuda:{i} {family}": backends.check_status(family, torch.device("cuda", i))
             for i in range(torch.cuda.device_count())
+            for family in CHECKED_FAMILIES
         }
-        or "no CUDA device (the fused pair sums check themselves against the reference on a GPU's first use)",
+        or "no CUDA device (the compiled neighbour search, pair sums and grid transfers check themselves "
+        "against the reference on a GPU's first use)",
         "cuda_status": "verified on a GPU"
         if CUDA_VERIFIED
         else "unverified: the CUDA kernel and CUDA paths have never run on a GPU (the kernel is compile-checked)",
@@ -75,13 +82,16 @@ def cmd_check_kernels(args) -> int:
         raise ValueError("--device cuda requested but torch.cuda.is_available() is False")
     if backend_for(device) != "compiled":
         raise ValueError(f"--device {args.device}: no compiled kernels to check there (see `torchsph info`)")
-    differences = backends.recheck(pairsum.CHECK_FAMILY, device)
-    for line in differences:
-        print(f"DIFFERS  {line}")
-    path = backends.check_record_path(pairsum.CHECK_FAMILY, device)
-    verdict = "passed" if not differences else f"FAILED ({len(differences)} differences)"
-    print(f"fused pair sums on {device} against the torch reference: {verdict}; recorded in {path}")
-    return 0 if not differences else 1
+    failed = 0
+    for family in CHECKED_FAMILIES:
+        differences = backends.recheck(family, device)
+        for line in differences:
+            print(f"DIFFERS  {line}")
+        path = backends.check_record_path(family, device)
+        verdict = "passed" if not differences else f"FAILED ({len(differences)} differences)"
+        print(f"compiled {family} kernels on {device} against the torch reference: {verdict}; recorded in {path}")
+        failed += bool(differences)
+    return 0 if not failed else 1
 
 
 def register(sub) -> None:
@@ -91,10 +101,11 @@ def register(sub) -> None:
     p.set_defaults(fn=cmd_info)
     p = sub.add_parser(
         "check-kernels",
-        help="compare the fused pair sums with the torch reference on a device (values and gradients)",
-        description="Runs the self-check of the fused SPH pair sums (torchsph.sph.pair_check) on --device and "
-        "records the outcome; on CUDA the fused sums run by default only after it passed. Exit status 1 when "
-        "a sum differs.",
+        help="compare the compiled kernels with the torch reference on a device",
+        description="Runs the self-checks of the compiled neighbour search (torchsph.spatial.search_check), "
+        "the fused SPH pair sums (torchsph.sph.pair_check) and the grid transfers "
+        "(torchsph.vorticity.transfer_check) on --device and records the outcomes; on CUDA the compiled "
+        "kernels run by default only after their check passed. Exit status 1 when one differs.",
     )
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu", help="cpu or cuda[:N]")
     p.set_defaults(fn=cmd_check_kernels)

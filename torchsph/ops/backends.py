@@ -6,6 +6,8 @@ Every layer asks here (never by importing an optional package itself):
 * :func:`resolve_backend` / :func:`backend_for`: ``"compiled"`` or ``"torch"`` for a device;
 * :func:`cpu_extension` / :func:`cuda_extension`: the built extension module, or ``None``;
   :func:`call_kernel` runs one of its entry points on a device;
+* :func:`fused_allowed`: whether a family of fused ops runs on a device (compiled there, not
+  pinned to the reference by :func:`implementation`, and past its self-check, see below);
 * :func:`kernels_checked`: whether a family of compiled kernels passed its self-check on a
   device (see "Self-checks" below);
 * :func:`torch_scatter_available`, :func:`h5py_available`: optional packages.
@@ -28,9 +30,10 @@ When a build fails in ``auto`` mode, one warning names the reason and the pure-t
 runs; in ``compiled`` mode the failure is raised.
 
 Self-checks: on the device types of :data:`CHECKED_DEVICE_TYPES` (CUDA, whose kernels this
-project's CI compiles but cannot run), a family of kernels (``"pair_sum"``: the fused SPH sums)
-runs by default only after its check (registered with :func:`register_check` by the layer that
-owns the reference; :mod:`torchsph.sph.pair_check` for the pair sums) compared it with the
+project's CI compiles but cannot run), a family of kernels (``"pair_sum"``: the fused SPH sums;
+``"grid_transfer"``: the vorticity grids' transfers) runs by default only after its check
+(registered with :func:`register_check` by the layer that owns the reference:
+:mod:`torchsph.sph.pair_check`, :mod:`torchsph.vorticity.transfer_check`) compared it with the
 pure-torch reference on that device and found no difference. The outcome is recorded in the
 cache (``<cache>/checks/``, one JSON file per kernel build, family and GPU model), so the check
 runs once per build and GPU; a failed check warns once, names what differed and leaves the
@@ -39,13 +42,14 @@ family on the reference (``compiled`` mode raises instead). Delete the record to
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import importlib.util
 import json
 import os
 import platform
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import torch
@@ -69,6 +73,8 @@ CHECKED_DEVICE_TYPES = ("cuda",)
 _checks: dict[str, Callable[[torch.device], list[str]]] = {}
 #: (family, device) -> outcome in this process.
 _checked: dict[tuple[str, str], bool] = {}
+#: family -> "reference" or "fused" while an :func:`implementation` block pins it.
+_pinned: dict[str, str] = {}
 
 
 def requested_backend() -> str:
@@ -225,6 +231,74 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     if backend == "auto":
         return backend_for(torch.device(device))
     return backend
+
+
+@contextlib.contextmanager
+def implementation(family: str, which: str) -> Iterator[None]:
+    """Within the block, run kernel ``family``'s pure-torch ``"reference"`` everywhere, or its
+    ``"fused"`` ops wherever they are compiled and fit the call, without waiting for the self-check
+    (the check itself, tests, comparisons)."""
+    if which not in ("reference", "fused"):
+        raise ValueError(f"implementation must be 'reference' or 'fused', got {which!r}")
+    before = _pinned.get(family)
+    _pinned[family] = which
+    try:
+        yield
+    finally:
+        if before is None:
+            _pinned.pop(family, None)
+        else:
+            _pinned[family] = before
+
+
+def fused_allowed(family: str, device: torch.device) -> bool:
+    """True when the fused ops of kernel ``family`` run on ``device`` (the caller has checked that
+    the call fits them): compiled kernels for the device (:func:`resolve_backend`), no
+    :func:`implementation` block pinning the reference, and the family's self-check passed there
+    (:func:`kernels_checked`) unless a block pins the fused side."""
+    pin = _pinned.get(family)
+    if pin == "reference" or resolve_backend("auto", device) != "compiled":
+        return False
+    return pin == "fused" or kernels_checked(family, device)
+
+
+#: (rtol, atol as a fraction of the largest reference magnitude) of the self-checks, per dtype.
+CHECK_TOLERANCES = {torch.float64: (1e-9, 1e-9), torch.float32: (2e-5, 2e-5)}
+#: The dtypes a self-check runs in, and whether it compares input gradients in each.
+CHECK_DTYPES = {torch.float64: True, torch.float32: False}
+
+
+def check_difference(got: torch.Tensor, want: torch.Tensor) -> str | None:
+    """For a self-check: how far ``got`` is from the reference ``want`` when beyond
+    :data:`CHECK_TOLERANCES` of its dtype (or not finite), else ``None``."""
+    rtol, atol = CHECK_TOLERANCES[got.dtype]
+    scale = float(want.abs().max()) if want.numel() else 0.0
+    if not bool(torch.isfinite(got).all()):
+        return "non-finite values"
+    if bool(((got - want).abs() > atol * scale + rtol * want.abs()).any()):
+        return f"max |difference| {float((got - want).abs().max()):.3g} (largest reference value {scale:.3g})"
+    return None
+
+
+def check_dtypes_and_dims(device, dims, check_case) -> list[str]:
+    """A self-check's report: ``check_case(device, dtype, gradients, dim) -> [line, ...]`` over
+    every dtype of :data:`CHECK_DTYPES` (``gradients``: whether to compare input gradients) and
+    every dimension in ``dims``, concatenated."""
+    device = torch.device(device)
+    return [
+        line for dtype, grads in CHECK_DTYPES.items() for dim in dims for line in check_case(device, dtype, grads, dim)
+    ]
+
+
+def check_lines(label: str, got, want, got_grads=(), want_grads=()) -> list[str]:
+    """A self-check's report for one case: a line per output (``got`` / ``want``: a tensor or a
+    tuple of tensors) and per input gradient (``(name, tensor)`` pairs) beyond the tolerance."""
+    got, want = (got, want) if isinstance(got, tuple) else ((got,), (want,))
+    lines = [f"{label}: values, {why}" for a, b in zip(got, want) if (why := check_difference(a, b)) is not None]
+    for (name, a), (_, b) in zip(got_grads, want_grads):
+        if (why := check_difference(a, b)) is not None:
+            lines.append(f"{label}: d/d{name}, {why}")
+    return lines
 
 
 def register_check(family: str, check: Callable[[torch.device], list[str]]) -> None:

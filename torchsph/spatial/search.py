@@ -1,9 +1,11 @@
 """The one neighbour-search entry point: :func:`find_neighbors`, :func:`query_cell_table` and
 :class:`NeighborSearch`, which holds a table's capacities and fits them.
 
-Each call resolves the backend once (:func:`torchsph.ops.backends.resolve_backend`): the
-compiled ``torchsph::neighbors`` op (C++ on CPU, CUDA on GPU) where it builds, else the
-pure-torch reference of :mod:`torchsph.spatial.hashing`. Both give identical tables.
+Each call resolves the backend once (:func:`compiled_search`): the compiled
+``torchsph::neighbors`` op (C++ on CPU, CUDA on GPU) where it builds, else the pure-torch
+reference of :mod:`torchsph.spatial.hashing`. Both give identical tables. On CUDA, ``"auto"``
+takes the compiled op only once its self-check against the reference has passed on that GPU
+(:mod:`torchsph.spatial.search_check`); ``backend="compiled"`` takes it regardless.
 """
 
 from __future__ import annotations
@@ -22,6 +24,17 @@ from .table import NeighborTable
 BACKENDS = backends.BACKEND_CHOICES
 available_backends = backends.available_backends
 resolve_backend = backends.resolve_backend
+#: The family name of the neighbour ops in :func:`torchsph.ops.backends.kernels_checked`.
+CHECK_FAMILY = "neighbors"
+
+
+def compiled_search(backend: str, device: torch.device) -> bool:
+    """True when a search with ``backend`` on ``device`` runs the compiled op: ``"compiled"``
+    (or ``"auto"`` where it builds, see :func:`resolve_backend`), and for ``"auto"`` the op's
+    self-check passed on the device (:func:`torchsph.ops.backends.kernels_checked`; CUDA)."""
+    if resolve_backend(backend, device) == "torch":
+        return False
+    return backend == "compiled" or backends.kernels_checked(CHECK_FAMILY, device)
 
 
 def _check_capacities(capacity, candidate_capacity) -> None:
@@ -57,7 +70,7 @@ def find_neighbors(
     if query.shape[1] != source.shape[1]:
         raise ValueError(f"query and source must have the same dim, got {query.shape[1]} and {source.shape[1]}")
     plo, plen = (None, None) if box is None else box.op_args(float(radius), query.shape[1])
-    if resolve_backend(backend, query.device) == "torch":
+    if not compiled_search(backend, query.device):
         table = neighbors_torch(
             query.detach(),
             source.detach(),
@@ -115,7 +128,7 @@ def query_cell_table(
         raise ValueError(
             f"query has dim {query.shape[1]} but the table's sources have dim {table.sorted_positions.shape[1]}"
         )
-    if resolve_backend(backend, query.device) == "torch":
+    if not compiled_search(backend, query.device):
         index, count, max_cand, overflow = query_cell_table_torch(
             table, query.detach(), int(capacity), int(candidate_capacity), query_batch=query_batch,
             query_active=query_active,

@@ -25,8 +25,6 @@ from .kernels import poly6, spiky_constant, spiky_from_squared
 
 #: Support radius of the check scenes in m (positions are of order 0.1-1 m).
 H = 0.1
-#: (rtol, atol as a fraction of the largest reference magnitude) per dtype.
-TOLERANCES = {torch.float64: (1e-9, 1e-9), torch.float32: (2e-5, 2e-5)}
 
 
 def _scene(dim: int, device: torch.device, dtype: torch.dtype, n: int = 500, seed: int = 0) -> dict:
@@ -105,44 +103,29 @@ def _evaluate(s: dict, name: str, which: str, gradients: bool, weight: torch.Ten
     return out.detach(), tuple(zip(wrt, grads)), fused_ran, weight
 
 
-def _differs(got: torch.Tensor, want: torch.Tensor, dtype: torch.dtype) -> str | None:
-    """How far ``got`` is from ``want`` when beyond the tolerance of ``dtype``, else ``None``."""
-    rtol, atol = TOLERANCES[dtype]
-    scale = float(want.abs().max()) if want.numel() else 0.0
-    if not bool(torch.isfinite(got).all()):
-        return "non-finite values"
-    excess = (got - want).abs() - (atol * scale + rtol * want.abs())
-    if bool((excess > 0).any()):
-        return f"max |difference| {float((got - want).abs().max()):.3g} (largest reference value {scale:.3g})"
-    return None
-
-
 def check_pair_sums(device: torch.device | str) -> list[str]:
     """Compare every fused pair sum with the reference on ``device`` (module docstring).
 
-    Returns one line per difference beyond :data:`TOLERANCES` (empty when all agree), naming the
-    sum, the scene, the dtype and the output or input gradient that differs; a sum that did not
-    run fused (no compiled kernel for this device) is a difference too.
+    Returns one line per difference beyond :data:`torchsph.ops.backends.CHECK_TOLERANCES` (empty
+    when all agree), naming the sum, the scene, the dtype and the output or input gradient that
+    differs; a sum that did not run fused (no compiled kernel for this device) is a difference too.
     """
-    device = torch.device(device)
+    return backends.check_dtypes_and_dims(device, (3, 2), _check_scene)
+
+
+def _check_scene(device: torch.device, dtype: torch.dtype, gradients: bool, dim: int) -> list[str]:
+    """The differences of every fused sum on one check scene."""
+    s = _scene(dim, device, dtype)
+    where = f"{dim}D{' periodic' if s['box'] is not None else ''} {str(dtype).replace('torch.', '')}"
+    g = torch.Generator().manual_seed(5)
     found = []
-    for dtype in (torch.float64, torch.float32):
-        gradients = dtype == torch.float64
-        for dim in (3, 2):
-            s = _scene(dim, device, dtype)
-            where = f"{dim}D{' periodic' if s['box'] is not None else ''} {str(dtype).replace('torch.', '')}"
-            g = torch.Generator().manual_seed(5)
-            for name in _cases(s, s["x"], s["values"]):
-                ref, ref_grads, _, weight = _evaluate(s, name, "reference", gradients, g)
-                got, got_grads, fused_ran, _ = _evaluate(s, name, "fused", gradients, weight)
-                if not fused_ran:
-                    found.append(f"{name} ({where}): the fused op did not run on {device}")
-                    continue
-                if (why := _differs(got, ref, dtype)) is not None:
-                    found.append(f"{name} ({where}): values, {why}")
-                for (k, a), (_, b) in zip(got_grads, ref_grads):
-                    if (why := _differs(a, b, dtype)) is not None:
-                        found.append(f"{name} ({where}): d/d{k}, {why}")
+    for name in _cases(s, s["x"], s["values"]):
+        ref, ref_grads, _, weight = _evaluate(s, name, "reference", gradients, g)
+        got, got_grads, fused_ran, _ = _evaluate(s, name, "fused", gradients, weight)
+        if not fused_ran:
+            found.append(f"{name} ({where}): the fused op did not run on {device}")
+            continue
+        found += backends.check_lines(f"{name} ({where})", got, ref, got_grads, ref_grads)
     return found
 
 

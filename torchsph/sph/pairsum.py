@@ -36,8 +36,7 @@ padding slots of the table add exactly zero.
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import torch
 
@@ -54,24 +53,14 @@ from .kernels import (
     viscosity_laplacian_constant,
 )
 
-#: The family name of the fused pair sums in :func:`torchsph.ops.backends.kernels_checked`.
+#: The family name of the fused pair sums in :func:`torchsph.ops.backends.fused_allowed`.
 CHECK_FAMILY = "pair_sum"
-#: What :func:`implementation` pinned: ``None`` (the default choice), ``"reference"`` or ``"fused"``.
-_pinned: str | None = None
 
 
-@contextlib.contextmanager
-def implementation(which: str) -> Iterator[None]:
-    """Within the block, run the pure-torch ``"reference"`` sums everywhere, or the ``"fused"``
-    ops wherever they are compiled and fit the call, without waiting for their self-check."""
-    global _pinned
-    if which not in ("reference", "fused"):
-        raise ValueError(f"implementation must be 'reference' or 'fused', got {which!r}")
-    before, _pinned = _pinned, which
-    try:
-        yield
-    finally:
-        _pinned = before
+def implementation(which: str):
+    """Context manager: within it run the ``"reference"`` sums everywhere, or the ``"fused"`` ops
+    wherever they fit without waiting for their self-check (:func:`torchsph.ops.backends.implementation`)."""
+    return backends.implementation(CHECK_FAMILY, which)
 
 
 def _gather(pairs: PairGeometry, values: torch.Tensor) -> torch.Tensor:
@@ -88,8 +77,6 @@ def fused_available(pairs: PairGeometry, *values: torch.Tensor | None) -> bool:
     turns them off) that have passed their self-check there (CUDA; :func:`implementation`
     overrides both the check and this choice).
     """
-    if _pinned == "reference":
-        return False
     x = pairs.x_query
     if x.dim() != 2 or x.shape[1] not in (2, 3) or x.dtype not in (torch.float32, torch.float64):
         return False
@@ -99,9 +86,7 @@ def fused_available(pairs: PairGeometry, *values: torch.Tensor | None) -> bool:
     for t in (pairs.x_source, *values):
         if t is not None and (t.dtype != x.dtype or t.device != x.device):
             return False
-    if backends.resolve_backend("auto", x.device) != "compiled":
-        return False
-    return _pinned == "fused" or backends.kernels_checked(CHECK_FAMILY, x.device)
+    return backends.fused_allowed(CHECK_FAMILY, x.device)
 
 
 def _is_fluid(pairs: PairGeometry) -> bool:

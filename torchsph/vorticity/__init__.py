@@ -8,9 +8,13 @@ Noh, "Simulating SPH Fluid with Multi-Level Vorticity").
 * :mod:`.deformation` -- per-cell PCA and the deformation rate ``D``;
 * :mod:`.confinement` -- the paper's and SPlisHSPlasH's confinement accelerations;
 * :mod:`.multilevel` -- :class:`MultiLevelVorticity`, composing them per step;
-* :mod:`.measure` -- SPH vorticity and enstrophy, independent of the grids.
+* :mod:`.measure` -- SPH vorticity and enstrophy, independent of the grids;
+* :mod:`.transfer` -- the particle-grid transfers (fused ops or the torch reference), and
+  :mod:`.transfer_check`, their self-check against the reference, which importing this package
+  registers (:func:`torchsph.ops.backends.register_check`).
 """
 
+from . import transfer_check  # noqa: F401  (registers the self-check of the fused grid transfers)
 from .config import VorticityConfig
 from .measure import enstrophy, sph_vorticity
 from .multilevel import MultiLevelVorticity, VorticityDiagnostics, VorticityState, particle_vorticity

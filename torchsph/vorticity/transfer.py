@@ -8,8 +8,9 @@ average); :func:`scatter_sum` is the torch path's sum into bins (also the PCA's)
 Where the compiled kernels are available for the tensors' device (and dtype float32 or
 float64), the custom ops of :mod:`torchsph.ops.grid` run: they compute each stencil in
 registers and keep nothing per particle and corner. Otherwise (``TORCHSPH_NEIGHBOR_BACKEND=torch``,
-no compiler, another dtype) the torch reference runs on the stencil, which the caller may
-pass in when it has computed it already. Both are differentiable in the positions and the
+no compiler, another dtype, or on CUDA before the ops' self-check against the reference has
+passed there: :mod:`torchsph.vorticity.transfer_check`) the torch reference runs on the
+stencil, which the caller may pass in when it has computed it already. Both are differentiable in the positions and the
 values and agree to rounding (tested, values and gradients).
 """
 
@@ -22,16 +23,26 @@ from ..ops import backends
 from ..ops import grid as grid_ops
 from .grid import GridLevel
 
+#: The family name of the grid-transfer ops in :func:`torchsph.ops.backends.fused_allowed`.
+CHECK_FAMILY = "grid_transfer"
+
+
+def implementation(which: str):
+    """Context manager: within it run the ``"reference"`` transfers everywhere, or the ``"fused"``
+    ops wherever they fit without waiting for their self-check (:func:`torchsph.ops.backends.implementation`)."""
+    return backends.implementation(CHECK_FAMILY, which)
+
 
 def fused_available(x: torch.Tensor, *values: torch.Tensor) -> bool:
     """True when :mod:`torchsph.ops.grid` can run on ``x`` ``(N, dim)`` and ``values``: float32 or
     float64 positions of dim 2 or 3, the values on their device with their dtype, and compiled
-    kernels for that device (:func:`torchsph.ops.backends.resolve_backend`)."""
+    kernels for that device that passed their self-check there
+    (:func:`torchsph.ops.backends.fused_allowed`)."""
     if x.dim() != 2 or x.shape[1] not in (2, 3) or x.dtype not in (torch.float32, torch.float64):
         return False
     if any(v.dtype != x.dtype or v.device != x.device for v in values):
         return False
-    return backends.resolve_backend("auto", x.device) == "compiled"
+    return backends.fused_allowed(CHECK_FAMILY, x.device)
 
 
 def grid_args(level: GridLevel) -> tuple:
