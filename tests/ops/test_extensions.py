@@ -144,6 +144,9 @@ def test_cpu_kernels_run_on_torchs_openmp_threads_where_torch_has_them():
     if ext is None:
         pytest.skip("the compiled CPU kernels are not in use in this run")
     assert ext.threads() == ("torch-openmp" if build.torch_openmp() else "std-thread")
+    from torchsph.cli.info import cpu_kernel_threads
+
+    assert cpu_kernel_threads() == ("torch's OpenMP threads (libgomp)" if build.torch_openmp() else "std::thread")
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
     try:

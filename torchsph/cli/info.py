@@ -13,6 +13,7 @@ from ..ops.backends import (
     BACKEND_ENV,
     ISA_ENV,
     backend_for,
+    cpu_extension,
     cpu_isa,
     extension_origin,
     prebuilt_summary,
@@ -29,6 +30,16 @@ CHECKED_FAMILIES = (NEIGHBORS_FAMILY, pairsum.CHECK_FAMILY, transfer.CHECK_FAMIL
 
 #: What has actually been run on a GPU. Update only after a real run (README, CHANGELOG).
 CUDA_VERIFIED = False
+
+
+def cpu_kernel_threads() -> str:
+    """What the loaded CPU kernels run on, as the module itself reports it (a prebuilt module may
+    have been built with other flags than a build here would use)."""
+    ext = cpu_extension() if backend_for(torch.device("cpu")) == "compiled" else None
+    if ext is None:
+        return "no compiled CPU kernels in use"
+    names = {"torch-openmp": "torch's OpenMP threads (libgomp)", "std-thread": "std::thread"}
+    return names.get(ext.threads(), ext.threads())
 
 
 def environment_info() -> dict:
@@ -51,7 +62,7 @@ def environment_info() -> dict:
             "forced_by_env": os.environ.get(BACKEND_ENV),
             "cpu_isa_forced_by_env": os.environ.get(ISA_ENV),
             "cpu_extension": extension_origin(build.cpu_kind(cpu_isa())),
-            "cpu_kernel_threads": "torch's OpenMP threads (libgomp)" if build.torch_openmp() else "std::thread",
+            "cpu_kernel_threads": cpu_kernel_threads(),
             "cuda_extension": extension_origin("cuda"),
             "prebuilt": prebuilt_summary(),
             "build_cache": str(build.cache_root() / "extensions"),
