@@ -121,6 +121,21 @@ def test_gate_keeps_failed_kernels_on_the_reference(checked_cpu):
         _density_runs_fused()
 
 
+def test_gate_checks_with_autograd_under_inference_mode_and_records_a_raising_check(checked_cpu):
+    """The first fused call may come under inference_mode (rollouts, datasets): the real check
+    still computes its gradients there. A check that raises is a failed check, not a crash."""
+    with torch.inference_mode():
+        assert _density_runs_fused()
+    assert backends.check_status(pairsum.CHECK_FAMILY, "cpu") == "passed"
+
+    def broken(device):
+        raise RuntimeError("an illegal kernel argument\nmore")
+
+    backends.register_check(transfer_check.transfer.CHECK_FAMILY, broken)
+    with pytest.warns(RuntimeWarning, match="the check raised RuntimeError: an illegal kernel argument;"):
+        assert not backends.kernels_checked(transfer_check.transfer.CHECK_FAMILY, torch.device("cpu"))
+
+
 def test_implementation_pins_one_side(compiled, cpu_only):
     with pairsum.implementation("reference"):
         assert not _density_runs_fused()

@@ -30,14 +30,16 @@ When a build fails in ``auto`` mode, one warning names the reason and the pure-t
 runs; in ``compiled`` mode the failure is raised.
 
 Self-checks: on the device types of :data:`CHECKED_DEVICE_TYPES` (CUDA, whose kernels this
-project's CI compiles but cannot run), a family of kernels (``"pair_sum"``: the fused SPH sums;
-``"grid_transfer"``: the vorticity grids' transfers) runs by default only after its check
-(registered with :func:`register_check` by the layer that owns the reference:
-:mod:`torchsph.sph.pair_check`, :mod:`torchsph.vorticity.transfer_check`) compared it with the
-pure-torch reference on that device and found no difference. The outcome is recorded in the
-cache (``<cache>/checks/``, one JSON file per kernel build, family and GPU model), so the check
-runs once per build and GPU; a failed check warns once, names what differed and leaves the
-family on the reference (``compiled`` mode raises instead). Delete the record to check again.
+project's CI compiles but cannot run), a family of kernels (``"neighbors"``: the neighbour
+search; ``"pair_sum"``: the fused SPH sums; ``"grid_transfer"``: the vorticity grids' transfers)
+runs by default only after its check (registered with :func:`register_check` by the layer that
+owns the reference: :mod:`torchsph.spatial.search_check`, :mod:`torchsph.sph.pair_check`,
+:mod:`torchsph.vorticity.transfer_check`) compared it with the pure-torch reference on that
+device and found no difference. The outcome is recorded in the cache (``<cache>/checks/``, one
+JSON file per kernel build, family and GPU model), so the check runs once per build and GPU; a
+failed check (a difference, or an exception inside it) warns once, names what differed and
+leaves the family on the reference (``compiled`` mode raises instead). Delete the record to
+check again.
 """
 
 from __future__ import annotations
@@ -328,7 +330,12 @@ def _run_check(family: str, device: torch.device, quiet: bool = False) -> bool:
     if record is None:
         if family not in _checks:
             raise RuntimeError(f"no self-check is registered for the {family} kernels")
-        differences = [str(d) for d in _checks[family](device)]
+        try:  # with autograd on, even when the first fused call comes under no_grad or inference_mode
+            with torch.inference_mode(False), torch.enable_grad():
+                differences = [str(d) for d in _checks[family](device)]
+        except Exception as exc:  # a kernel that raises has failed its check too
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            differences = [f"the check raised {type(exc).__name__}: {first}"]
         record = {
             "family": family,
             "device": str(device),
@@ -339,7 +346,9 @@ def _run_check(family: str, device: torch.device, quiet: bool = False) -> bool:
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         }
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(record, indent=1))
+        partial = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # concurrent processes never read half a record
+        partial.write_text(json.dumps(record, indent=1))
+        os.replace(partial, path)
     if record.get("passed") or quiet:
         return bool(record.get("passed"))
     message = (
