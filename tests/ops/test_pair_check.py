@@ -70,6 +70,13 @@ def test_gate_keeps_an_unchecked_search_on_the_reference(checked_cpu):
     assert not calls
     search.find_neighbors(x, x, 0.2, 64, 256, backend="compiled")  # asked for by name: runs
     assert len(calls) == 1
+    search.find_neighbors(x, x, 0.2, 64, 256, backend="torch")
+    with backends.implementation(search.CHECK_FAMILY, "fused"):
+        search.find_neighbors(x, x, 0.2, 64, 256)  # auto, pinned past the check: runs
+    assert len(calls) == 2
+    with backends.implementation(search.CHECK_FAMILY, "reference"):
+        search.find_neighbors(x, x, 0.2, 64, 256)
+    assert len(calls) == 2
 
 
 @pytest.fixture

@@ -57,15 +57,9 @@ def _scene(kind: str, device="cpu", dtype=torch.float64, n=700, seed=0):
         "mb": 0.5 + torch.rand(nb, generator=g, dtype=torch.float64),
     }
     to = {"device": device, "dtype": dtype}
-    table = _table_to(table, device)
-    btable = _table_to(btable, device)
+    table = table.to(device)
+    btable = btable.to(device)
     return x.to(**to), table, box, {k: t.to(**to) for k, t in values.items()}, xb.to(**to), btable
-
-
-def _table_to(table, device):
-    import dataclasses
-
-    return dataclasses.replace(table, index=table.index.to(device), count=table.count.to(device))
 
 
 # Each case: name -> f() calling one pair-sum function; returns (sum, the PairGeometry it used).
@@ -344,7 +338,7 @@ def test_unsupported_calls_fall_back(compiled, device):
 def test_spiky_density_at_zero_distance(compiled, reference, device):
     """Coincident particles: r2 = 0 pairs give W(0) and a zero gradient, as in the reference."""
     x = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.05, 0.0, 0.0]], dtype=torch.float64)
-    table = _table_to(find_neighbors(x, x, H, 8, 64, backend="torch"), device)
+    table = find_neighbors(x, x, H, 8, 64, backend="torch").to(device)
     assert table.count.tolist() == [3, 3, 3]
     x = x.to(device)
     m = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64, device=device)

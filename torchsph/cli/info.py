@@ -8,6 +8,7 @@ import platform
 
 import torch
 
+from .. import spatial, sph, vorticity  # noqa: F401  (importing the layers registers their kernels' self-checks)
 from ..ops import backends, build
 from ..ops.backends import (
     BACKEND_ENV,
@@ -19,14 +20,8 @@ from ..ops.backends import (
     prebuilt_summary,
     torch_scatter_available,
 )
-from ..spatial.search import CHECK_FAMILY as NEIGHBORS_FAMILY
 from ..spatial.search import available_backends
-from ..sph import pairsum
 from ..version import __version__
-from ..vorticity import transfer
-
-#: The families of fused ops with a self-check (:func:`torchsph.ops.backends.kernels_checked`).
-CHECKED_FAMILIES = (NEIGHBORS_FAMILY, pairsum.CHECK_FAMILY, transfer.CHECK_FAMILY)
 
 #: What has actually been run on a GPU. Update only after a real run (README, CHANGELOG).
 CUDA_VERIFIED = False
@@ -70,7 +65,7 @@ def environment_info() -> dict:
         "cuda_kernel_checks": {
             f"cuda:{i} {family}": backends.check_status(family, torch.device("cuda", i))
             for i in range(torch.cuda.device_count())
-            for family in CHECKED_FAMILIES
+            for family in backends.registered_checks()
         }
         or "no CUDA device (the compiled neighbour search, pair sums and grid transfers check themselves "
         "against the reference on a GPU's first use)",
@@ -94,7 +89,7 @@ def cmd_check_kernels(args) -> int:
     if backend_for(device) != "compiled":
         raise ValueError(f"--device {args.device}: no compiled kernels to check there (see `torchsph info`)")
     failed = 0
-    for family in CHECKED_FAMILIES:
+    for family in backends.registered_checks():
         differences = backends.recheck(family, device)
         for line in differences:
             print(f"DIFFERS  {line}")

@@ -319,41 +319,59 @@ def check_record_path(family: str, device: torch.device) -> Path:
     return build.cache_root() / "checks" / f"{family}-{build_key}-{model}.json".replace("+", "_")
 
 
-def _run_check(family: str, device: torch.device, quiet: bool = False) -> bool:
+def registered_checks() -> tuple[str, ...]:
+    """The kernel families with a registered self-check, in registration order."""
+    return tuple(_checks)
+
+
+def _read_record(path: Path) -> dict | None:
+    """A check's record, or ``None`` when there is none or it cannot be read (then it is run again)."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _check_record(family: str, device: torch.device, fresh: bool = False) -> dict:
+    """The record of ``family``'s check on ``device``: read from the cache, or (when there is
+    none, or ``fresh``) made by running the check and written there."""
     path = check_record_path(family, device)
-    record = None
-    if path.is_file():
-        try:
-            record = json.loads(path.read_text())
-        except (OSError, ValueError):
-            record = None  # unreadable: check again
-    if record is None:
-        if family not in _checks:
-            raise RuntimeError(f"no self-check is registered for the {family} kernels")
-        try:  # with autograd on, even when the first fused call comes under no_grad or inference_mode
-            with torch.inference_mode(False), torch.enable_grad():
-                differences = [str(d) for d in _checks[family](device)]
-        except Exception as exc:  # a kernel that raises has failed its check too
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-            differences = [f"the check raised {type(exc).__name__}: {first}"]
-        record = {
-            "family": family,
-            "device": str(device),
-            "record": path.name,
-            "passed": not differences,
-            "differences": differences,
-            "torch": torch.__version__,
-            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # concurrent processes never read half a record
-        partial.write_text(json.dumps(record, indent=1))
-        os.replace(partial, path)
-    if record.get("passed") or quiet:
-        return bool(record.get("passed"))
+    record = None if fresh else _read_record(path)
+    if record is not None:
+        return record
+    if family not in _checks:
+        raise RuntimeError(f"no self-check is registered for the {family} kernels")
+    try:  # with autograd on, even when the first fused call comes under no_grad or inference_mode
+        with torch.inference_mode(False), torch.enable_grad():
+            differences = [str(d) for d in _checks[family](device)]
+    except Exception as exc:  # a kernel that raises has failed its check too
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        differences = [f"the check raised {type(exc).__name__}: {first}"]
+    record = {
+        "family": family,
+        "device": str(device),
+        "record": path.name,
+        "passed": not differences,
+        "differences": differences,
+        "torch": torch.__version__,
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # concurrent processes never read half a record
+    partial.write_text(json.dumps(record, indent=1))
+    os.replace(partial, path)
+    return record
+
+
+def _run_check(family: str, device: torch.device) -> bool:
+    """Whether ``family`` passed on ``device``; a failure warns once (raises in ``compiled`` mode)."""
+    record = _check_record(family, device)
+    if record.get("passed"):
+        return True
     message = (
         f"torchsph: the compiled {family} kernels on {device} failed their check against the pure-torch "
-        f"reference ({'; '.join(record.get('differences', [])) or 'no details'}; recorded in {path})"
+        f"reference ({'; '.join(record.get('differences', [])) or 'no details'}; recorded in "
+        f"{check_record_path(family, device)})"
     )
     if requested_backend() == "compiled":
         raise RuntimeError(message)
@@ -364,10 +382,8 @@ def _run_check(family: str, device: torch.device, quiet: bool = False) -> bool:
 def check_status(family: str, device: torch.device) -> str:
     """What the cache records of ``family``'s check on ``device``: ``"passed"``,
     ``"failed: <differences>"``, or ``"not checked yet"`` (read only; runs nothing)."""
-    path = check_record_path(family, device)
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
+    record = _read_record(check_record_path(family, device))
+    if record is None:
         return "not checked yet"
     return "passed" if record.get("passed") else "failed: " + "; ".join(record.get("differences", []))
 
@@ -375,10 +391,8 @@ def check_status(family: str, device: torch.device) -> str:
 def recheck(family: str, device: torch.device) -> list[str]:
     """Run ``family``'s check on ``device`` again (replacing its record); returns the differences."""
     device = torch.device(device)
-    check_record_path(family, device).unlink(missing_ok=True)
     _checked.pop((family, str(device)), None)
-    _run_check(family, device, quiet=True)
-    return json.loads(check_record_path(family, device).read_text())["differences"]
+    return list(_check_record(family, device, fresh=True)["differences"])
 
 
 # A constant of a traced graph, as resolve_backend: the outcome is fixed for the process.

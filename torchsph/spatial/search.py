@@ -30,11 +30,12 @@ CHECK_FAMILY = "neighbors"
 
 def compiled_search(backend: str, device: torch.device) -> bool:
     """True when a search with ``backend`` on ``device`` runs the compiled op: ``"compiled"``
-    (or ``"auto"`` where it builds, see :func:`resolve_backend`), and for ``"auto"`` the op's
-    self-check passed on the device (:func:`torchsph.ops.backends.kernels_checked`; CUDA)."""
-    if resolve_backend(backend, device) == "torch":
+    asked for by name (unless ``TORCHSPH_NEIGHBOR_BACKEND=torch``), or ``"auto"`` where the
+    family's gate lets it (:func:`torchsph.ops.backends.fused_allowed`: built, not pinned to the
+    reference, self-check passed on CUDA)."""
+    if resolve_backend(backend, device) == "torch":  # also validates the name
         return False
-    return backend == "compiled" or backends.kernels_checked(CHECK_FAMILY, device)
+    return backend == "compiled" or backends.fused_allowed(CHECK_FAMILY, device)
 
 
 def _check_capacities(capacity, candidate_capacity) -> None:

@@ -10,8 +10,9 @@ float64), the custom ops of :mod:`torchsph.ops.grid` run: they compute each sten
 registers and keep nothing per particle and corner. Otherwise (``TORCHSPH_NEIGHBOR_BACKEND=torch``,
 no compiler, another dtype, or on CUDA before the ops' self-check against the reference has
 passed there: :mod:`torchsph.vorticity.transfer_check`) the torch reference runs on the
-stencil, which the caller may pass in when it has computed it already. Both are differentiable in the positions and the
-values and agree to rounding (tested, values and gradients).
+stencil, which the caller may pass in when it has computed it already. Both are
+differentiable in the positions and the values and agree to rounding (tested, values and
+gradients).
 """
 
 from __future__ import annotations
