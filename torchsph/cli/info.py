@@ -8,7 +8,6 @@ import platform
 
 import torch
 
-from .. import spatial, sph, vorticity  # noqa: F401  (importing the layers registers their kernels' self-checks)
 from ..ops import backends, build
 from ..ops.backends import (
     BACKEND_ENV,
@@ -20,8 +19,11 @@ from ..ops.backends import (
     prebuilt_summary,
     torch_scatter_available,
 )
+from ..spatial import search_check  # noqa: F401  (importing the three checks registers them)
 from ..spatial.search import available_backends
+from ..sph import pair_check  # noqa: F401
 from ..version import __version__
+from ..vorticity import transfer_check  # noqa: F401
 
 #: What has actually been run on a GPU. Update only after a real run (README, CHANGELOG).
 CUDA_VERIFIED = False
