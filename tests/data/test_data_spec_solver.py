@@ -37,6 +37,7 @@ def test_every_sphconfig_field_has_a_place_in_the_solver_table():
         ("neighbor_backend", "torch", "torch"),
         ("pressure_gradient_correction", False, False),
         ("support_radius", 0.06, 0.06),
+        ("pressure_stiffness", 0.1, 0.1),
     ],
 )
 def test_config_keys_reach_the_solver(key, value, expected):

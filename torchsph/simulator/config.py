@@ -43,6 +43,15 @@ class SPHConfig:
         gravity: acceleration vector in m/s^2 (length ``dim``; y is up).
         dt: time step in s (paper: 0.002).
         pressure_iterations: fixed PCISPH iterations (paper: 3); the minimum in tolerance mode.
+        pressure_stiffness: the fraction ``omega`` in ``(0, 1]`` of the PCISPH factor ``delta``
+            each iteration applies, ``p += omega delta (rho* - rho0)``. ``1.0`` (default) is
+            PCISPH. Below 1 with ``pressure_iterations=1`` the solve is weakly compressible
+            (WCSPH with the linear equation of state ``p = c^2 (rho* - rho0)``, clamped at 0,
+            of sound speed ``c = sqrt(omega delta)`` in m/s,
+            :attr:`torchsph.sph.pcisph.PCISPHPressure.sound_speed`): pressure travels about
+            ``c`` per second instead of across the fluid in every step, and densities vary by
+            about ``(u / c)^2``. For data a learned simulator with a bounded receptive field
+            learns from (docs/learn.md); not for incompressible flow.
         pressure_tolerance: ``None`` for the fixed mode; a float ``eta`` selects the
             tolerance mode: iterate until the mean density error is below ``eta``
             (e.g. 0.01 = 1 %), at least ``pressure_iterations``, at most
@@ -100,6 +109,7 @@ class SPHConfig:
     gravity: tuple[float, ...] | None = None
     dt: float = 0.002
     pressure_iterations: int = 3
+    pressure_stiffness: float = 1.0
     pressure_tolerance: float | None = None
     max_pressure_iterations: int = 50
     convergence_check_every: int = 1
@@ -140,6 +150,12 @@ class SPHConfig:
         object.__setattr__(self, "gravity", g)
         if not isinstance(self.pressure_iterations, int) or self.pressure_iterations < 1:
             raise ValueError(f"pressure_iterations must be an integer >= 1, got {self.pressure_iterations!r}")
+        stiffness = self.pressure_stiffness
+        if isinstance(stiffness, bool) or not (isinstance(stiffness, (int, float)) and 0.0 < stiffness <= 1.0):
+            raise ValueError(
+                f"pressure_stiffness must be a number in (0, 1] (the fraction of the PCISPH factor delta; "
+                f"1 = PCISPH), got {self.pressure_stiffness!r}"
+            )
         if self.pressure_tolerance is not None:
             check_positive("pressure_tolerance", self.pressure_tolerance)
         if self.max_pressure_iterations < self.pressure_iterations:

@@ -87,6 +87,7 @@ class Simulator(nn.Module):
         if config.pressure_gradient_correction:
             alpha = 1.0 / lattice_gradient_moment(config.spacing, h, dim, mass, config.rest_density)
         delta = pcisph_delta(config.spacing, h, dim, mass, config.rest_density, config.dt, alpha)
+        delta *= config.pressure_stiffness  # below 1: weakly compressible (SPHConfig.pressure_stiffness)
         self.pressure = PCISPHPressure(
             self.density,
             delta,

@@ -40,6 +40,7 @@ maximum over active particles.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 from torch import nn
@@ -99,7 +100,7 @@ class PCISPHPressure(nn.Module):
 
     Args:
         density: the :class:`SPHDensity` block used for the predicted densities.
-        delta: precomputed factor, see :func:`pcisph_delta`.
+        delta: precomputed factor, see :func:`pcisph_delta` (times ``SPHConfig.pressure_stiffness``).
         alpha: pressure-gradient normalisation (1 = none), see the module docstring.
         iterations: fixed iteration count (paper: 3), or the minimum in tolerance mode.
         tolerance: ``None`` for fixed mode, else the mean density error to reach.
@@ -135,6 +136,14 @@ class PCISPHPressure(nn.Module):
         self.check_every = int(check_every)
         self.mean_reference = bool(mean_reference)
         self.boundary_factor = float(boundary_factor)
+
+    @property
+    def sound_speed(self) -> float:
+        """``sqrt(delta)`` in m/s: the sound speed of one iteration's linear equation of state
+        ``p = delta (rho* - rho0)`` (``delta`` in Pa per kg/m^dim is m^2/s^2 in any dimension).
+        A single-iteration solve is weakly compressible SPH with this sound speed; more
+        iterations make it stiffer."""
+        return math.sqrt(self.delta)
 
     def _pressure_acceleration(self, ctx: StepContext, pressure, inv_rho_sq) -> torch.Tensor:
         """``a_p`` for ``pressure`` (``inv_rho_sq``: ``1 / rho_i^2`` of the step, hoisted out of the loop)."""
