@@ -3,9 +3,10 @@
     python benchmarks/train.py [--data runs/bench_train/data] [--out runs/bench_train/run] [--threads 2]
                                [--steps 3000] [--set section.key=value]... [--image PNG]
 
-1. Generates ``datasets/water_drop_bench_2d.toml`` (384-576 fluid particles, mean 478; 8 train /
-   2 valid / 2 test trajectories of 150 frames of 4 ms) with ``torchsph generate`` unless ``--data``
-   already holds it (the generation time is reported apart from training).
+1. Generates ``datasets/water_drop_bench_2d.toml`` (384-625 fluid particles, mean 487; 8 train /
+   2 valid / 2 test trajectories of 150 frames of 2.4 ms, weakly compressible solve) with
+   ``torchsph generate`` unless ``--data`` already holds it (the generation time is reported
+   apart from training).
 2. Trains a GNS-5-64 for 3,000 steps on ``--threads`` CPU threads (``train/configs/
    gns_5_64_water_drop_bench.toml``), with TensorBoard, checkpoints and validation.
 3. Rolls out the test split (model and the constant-velocity / constant-acceleration
