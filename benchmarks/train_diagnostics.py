@@ -1,4 +1,4 @@
-"""Why the learned-simulator acceptance benchmark (``benchmarks/train.py``) fails: the diagnostics.
+"""Diagnostics of the learned-simulator acceptance benchmark (``benchmarks/train.py``): why a dataset is hard to learn.
 
     python benchmarks/train_diagnostics.py energy --data DATA
     python benchmarks/train_diagnostics.py overfit --data DATA [--window 500] [--steps 200]
