@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from test_boundary_pressure import compressed_scene
 
 import torchsph
 from torchsph.simulator.config import SPHConfig
@@ -15,14 +16,6 @@ from torchsph.simulator.config import SPHConfig
 def test_stiffness_outside_0_1_is_refused_by_name(bad):
     with pytest.raises(ValueError, match=r"pressure_stiffness must be a number in \(0, 1\]"):
         SPHConfig(dim=2, spacing=0.05, pressure_stiffness=bad)
-
-
-def compressed_scene():
-    sc = torchsph.dam_break(dim=2, particles=(6, 8), spacing=0.05, tank=(0.5, 0.6), dtype=torch.float64)
-    g = torch.Generator().manual_seed(1)
-    x = sc.state.positions
-    x = 0.92 * x + 0.004 * (torch.rand(x.shape, generator=g, dtype=x.dtype) - 0.5) + 0.01
-    return sc, sc.state.replace(positions=x)
 
 
 def one_iteration_pressure(sc, state, stiffness):
